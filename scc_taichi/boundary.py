@@ -1,0 +1,268 @@
+"""Walls as straight segments, their mirror particles, and periodic ghosts (METHOD.md section 7).
+
+A wall is a segment a-b at any angle, fixed or translating with a velocity from a schedule. It is
+two-sided: a fluid particle within the largest support radius R of the segment (its foot point
+inside the segment) gets a mirror image across the segment's line,
+
+    r_m = r_f - 2 ((r_f - a) . n) n,
+
+with volume, density, smoothing length and mu_eff copied from r_f, velocity
+``u_m = (u_wall . n) n`` (the paper's rule: zero on a fixed wall; a moving wall lends only its
+normal motion, so a lifted cone or gate does not drag the concrete with it) or
+``u_m = 2 u_wall - u_f`` (no slip), and pressure
+``p_m = p_f + rho g . (r_m - r_f)``. Within a step the image also carries the wall-normal
+body-force increment dt (g.n) n, which the hydrostatic pressure rule balances. Near a corner (two walls within R) the particle also gets
+the image reflected across both walls. A periodic direction x in [x0, x1) is closed with ghosts:
+copies, shifted by the period, of the fluid and mirror particles within R of either end.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from .state import np_real
+
+MAX_NEAR_WALLS = 4
+RULES = {"free_slip": 0, "paper": 1, "no_slip": 2}
+
+
+@dataclass
+class Wall:
+    """A straight wall segment from a to b [m] at t = 0; moves at ``velocity`` [m/s] for t in
+    [t_start, t_stop)."""
+
+    a: tuple
+    b: tuple
+    name: str = "wall"
+    velocity: tuple = (0.0, 0.0)
+    rule: str = ""  # mirror velocity rule: free_slip, paper or no_slip ("" = numerics.wall_velocity)
+    t_start: float = 0.0
+    t_stop: float = float("inf")
+
+    def offset(self, t: float) -> np.ndarray:
+        moved = min(max(t - self.t_start, 0.0), self.t_stop - self.t_start)
+        return np.asarray(self.velocity, dtype=float) * moved
+
+    def velocity_at(self, t: float) -> np.ndarray:
+        on = self.t_start <= t < self.t_stop
+        return np.asarray(self.velocity, dtype=float) * (1.0 if on else 0.0)
+
+    def endpoints(self, t: float):
+        o = self.offset(t)
+        return np.asarray(self.a, float) + o, np.asarray(self.b, float) + o
+
+    @property
+    def length(self) -> float:
+        return float(np.hypot(self.b[0] - self.a[0], self.b[1] - self.a[1]))
+
+
+def image_capacity(walls, radius: float, dx: float, factor: float, ghost_height: float = 0.0) -> int:
+    """Images a scene can need: two-sided strips of width R along each wall (plus their ends and
+    corners) and, for a periodic direction, ghosts of two end strips of height ``ghost_height``."""
+    R = radius
+    strip = sum(2.0 * (w.length + 2 * R) * R for w in walls)
+    corners = 4.0 * len(walls) * R**2
+    ghosts = 2.0 * 2.0 * R * ghost_height
+    return int(factor * (strip + corners + ghosts) / dx**2) + 64
+
+
+@ti.data_oriented
+class Boundary:
+    def __init__(self, state, walls: list[Wall], radius: float, default_rule: str, density: float,
+                 gravity, periodic_x=None):
+        self.st = state
+        self.walls = list(walls)
+        self.nw = max(1, len(self.walls))
+        self.R = float(radius)
+        self.rho = float(density)
+        self.g = ti.Vector(list(gravity))
+        self.periodic = periodic_x is not None
+        self.px0, self.px1 = (periodic_x if self.periodic else (0.0, 1.0))
+        self.wa = ti.Vector.field(2, float, shape=self.nw)
+        self.wb = ti.Vector.field(2, float, shape=self.nw)
+        self.wv = ti.Vector.field(2, float, shape=self.nw)
+        self.active = ti.field(ti.i32, shape=self.nw)
+        self.wrule = ti.field(ti.i32, shape=self.nw)
+        self.wrule.from_numpy(np.array([RULES[w.rule or default_rule] for w in self.walls] + [0] * (self.nw - len(self.walls)), np.int32))
+        self.near = ti.field(ti.i32, shape=(state.n_fluid, MAX_NEAR_WALLS))
+        self.n_near_over = ti.field(ti.i32, shape=())
+        self.set_time(0.0)
+
+    def set_time(self, t: float):
+        r = np_real()
+        a = np.zeros((self.nw, 2), r)
+        b = np.zeros((self.nw, 2), r)
+        v = np.zeros((self.nw, 2), r)
+        on = np.zeros(self.nw, np.int32)
+        for k, w in enumerate(self.walls):
+            a[k], b[k] = w.endpoints(t)
+            v[k] = w.velocity_at(t)
+            on[k] = 1
+        self.wa.from_numpy(a)
+        self.wb.from_numpy(b)
+        self.wv.from_numpy(v)
+        self.active.from_numpy(on)
+
+    @ti.func
+    def normal(self, w):
+        t = (self.wb[w] - self.wa[w]).normalized()
+        return ti.Vector([-t[1], t[0]])
+
+    @ti.func
+    def reflect(self, x, w):
+        n = self.normal(w)
+        return x - 2.0 * (x - self.wa[w]).dot(n) * n
+
+    @ti.func
+    def rule(self, w):
+        """(A, beta) of the mirror velocity u_m = A u_f + beta for wall w:
+        free slip (0): reflect u_f, normal part from the wall;  paper (1): (u_w . n) n;
+        no slip (2): 2 u_w - u_f."""
+        n = self.normal(w)
+        un = self.wv[w].dot(n) * n
+        I = ti.Matrix.identity(float, 2)
+        A = I - 2.0 * n.outer_product(n)
+        beta = 2.0 * un
+        if self.wrule[w] == 1:
+            A = ti.Matrix.zero(float, 2, 2)
+            beta = un
+        elif self.wrule[w] == 2:
+            A = -I
+            beta = 2.0 * self.wv[w]
+        return A, beta
+
+    @ti.func
+    def g_normal(self, w):
+        n = self.normal(w)
+        return self.g.dot(n) * n
+
+    @ti.func
+    def add_image(self, x_img, src, A, beta, gn):
+        k = ti.atomic_add(self.st.n_img[None], 1)
+        if k < self.st.image_capacity:
+            s = self.st.n_fluid + k
+            self.st.x[s] = x_img
+            self.st.src[s] = src
+            self.st.A[s] = A
+            self.st.beta[s] = beta
+            self.st.cp[s] = self.rho * self.g.dot(x_img - self.st.x[src])
+            self.st.gn[s] = gn
+        else:
+            ti.atomic_add(self.st.overflow[None], 1)
+
+    @ti.kernel
+    def _mirrors(self):
+        self.st.n_img[None] = 0
+        self.st.overflow[None] = 0
+        self.n_near_over[None] = 0
+        for i in range(self.st.n_fluid):
+            x = self.st.x[i]
+            cnt = 0
+            for w in range(self.nw):
+                if self.active[w]:
+                    a, b = self.wa[w], self.wb[w]
+                    ab = b - a
+                    s = (x - a).dot(ab) / ab.norm_sqr()
+                    n = ti.Vector([-ab[1], ab[0]]).normalized()
+                    d = (x - a).dot(n)
+                    if 0.0 <= s <= 1.0 and ti.abs(d) < self.R:
+                        if cnt < MAX_NEAR_WALLS:
+                            self.near[i, cnt] = w
+                        else:
+                            ti.atomic_add(self.n_near_over[None], 1)
+                        cnt += 1
+            cnt = ti.min(cnt, MAX_NEAR_WALLS)
+            for q in range(cnt):
+                w = self.near[i, q]
+                A, beta = self.rule(w)
+                self.add_image(self.reflect(x, w), i, A, beta, self.g_normal(w))
+            for q1 in range(cnt):
+                for q2 in range(q1 + 1, cnt):
+                    w1, w2 = self.near[i, q1], self.near[i, q2]
+                    A1, b1 = self.rule(w1)
+                    A2, b2 = self.rule(w2)
+                    # corner image: the stricter rule of the two walls (no slip > paper > free slip)
+                    r = ti.max(self.wrule[w1], self.wrule[w2])
+                    A = A1 @ A2
+                    beta = b1 + b2
+                    if r == 1:
+                        A = ti.Matrix.zero(float, 2, 2)
+                        beta = 0.5 * (b1 + b2)
+                    elif r == 2:
+                        A = -ti.Matrix.identity(float, 2)
+                        beta = 0.5 * (b1 + b2)
+                    gn = self.g_normal(w1) + self.g_normal(w2)
+                    self.add_image(self.reflect(self.reflect(x, w1), w2), i, A, beta, gn)
+        self.st.n_mirror[None] = ti.min(self.st.n_img[None], self.st.image_capacity)
+
+    @ti.kernel
+    def _ghosts(self):
+        L = self.px1 - self.px0
+        n_src = self.st.n_fluid + self.st.n_mirror[None]
+        for j in range(n_src):
+            x = self.st.x[j]
+            shift = 0.0
+            if x[0] < self.px0 + self.R:
+                shift = L
+            elif x[0] >= self.px1 - self.R:
+                shift = -L
+            if shift != 0.0:
+                k = ti.atomic_add(self.st.n_img[None], 1)
+                if k < self.st.image_capacity:
+                    s = self.st.n_fluid + k
+                    self.st.x[s] = x + ti.Vector([shift, 0.0])
+                    self.st.src[s] = self.st.src[j]
+                    self.st.A[s] = self.st.A[j]
+                    self.st.beta[s] = self.st.beta[j]
+                    self.st.cp[s] = self.st.cp[j]
+                    self.st.gn[s] = self.st.gn[j]
+                else:
+                    ti.atomic_add(self.st.overflow[None], 1)
+
+    @ti.kernel
+    def wrap(self):
+        """Bring fluid particles that left the periodic interval back in."""
+        L = self.px1 - self.px0
+        for i in range(self.st.n_fluid):
+            if self.st.x[i][0] >= self.px1:
+                self.st.x[i][0] -= L
+                self.st.x_old[i][0] -= L
+            elif self.st.x[i][0] < self.px0:
+                self.st.x[i][0] += L
+                self.st.x_old[i][0] += L
+
+    def build(self) -> int:
+        """Rebuild every image from the fluid. Returns how many did not fit (0 when all is well)."""
+        self._mirrors()
+        if self.periodic:
+            self._ghosts()
+        over = self.st.overflow[None]
+        if over:
+            self.st.n_img[None] = self.st.image_capacity
+        return over + self.n_near_over[None]
+
+    @ti.kernel
+    def images_velocity(self, dt: float):
+        """u_k = A u_src + beta + (I - A) dt (g.n) n.
+
+        The last term gives the image the wall-normal body-force increment of the current step:
+        the hydrostatic pressure rule cp already carries that part of g, so without it the wall
+        would be counted twice (once as a velocity jump in div u*, once in cp)."""
+        for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
+            A = self.st.A[k]
+            gs = dt * self.st.gn[k]
+            self.st.u[k] = A @ (self.st.u[self.st.src[k]] - gs) + self.st.beta[k] + gs
+
+    @ti.kernel
+    def images_copy_scalars(self):
+        """mu_eff, tau and smoothing level of images from their source."""
+        for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
+            s = self.st.src[k]
+            self.st.mu[k] = self.st.mu[s]
+            self.st.tau[k] = self.st.tau[s]
+
+    @ti.kernel
+    def images_pressure(self):
+        for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
+            self.st.p[k] = self.st.p[self.st.src[k]] + self.st.cp[k]

@@ -1,0 +1,203 @@
+"""Cell grid with a counting sort, per-particle smoothing lengths and the neighbour table.
+
+The cell edge is the largest kernel support, kappa * h_max, so the 3x3 cells around a particle
+hold every possible neighbour. Fluid rows of the neighbour table (an ELL layout: ``nbr[i, k]``,
+``k < nn[i]``) store, per pair, the symmetrised kernel gradient
+``gW_ij = 0.5 (grad W(r_ij, h_i) + grad W(r_ij, h_j))`` and ``F_ij = r_ij . gW_ij / (r^2 + eta^2)``,
+``eta = 0.1 h_ij``, which every later operator of the step streams. A row that would exceed the
+table width is counted in ``overflow`` and the step is refused (no neighbour is dropped silently).
+"""
+
+import math
+
+import taichi as ti
+
+from .kernels import N_LEVELS, KernelTable
+
+
+@ti.data_oriented
+class NeighbourSearch:
+    def __init__(self, state, table: KernelTable, bounds, width: int, n_min: int, dynamic_h: bool, volume: float):
+        """bounds: (xmin, xmax, ymin, ymax) [m] that every particle, images included, stays in."""
+        self.st = state
+        self.tab = table
+        self.cell = table.support * table.h_max
+        self.x0, self.y0 = bounds[0], bounds[2]
+        self.nx = max(1, int(math.ceil((bounds[1] - bounds[0]) / self.cell)))
+        self.ny = max(1, int(math.ceil((bounds[3] - bounds[2]) / self.cell)))
+        self.n_cells = self.nx * self.ny
+        self.width = int(width)
+        self.n_min = int(n_min)
+        self.dynamic_h = bool(dynamic_h)
+        self.V = volume
+        self.scan_radius = 2.0 * table.h0
+        n, nf = state.n_total, state.n_fluid
+        self.cell_count = ti.field(ti.i32, shape=self.n_cells)
+        self.cell_start = ti.field(ti.i32, shape=self.n_cells + 1)
+        self.cell_of = ti.field(ti.i32, shape=n)
+        self.rank = ti.field(ti.i32, shape=n)
+        self.sorted = ti.field(ti.i32, shape=n)
+        self.nn = ti.field(ti.i32, shape=nf)
+        self.nbr = ti.field(ti.i32, shape=(nf, self.width))
+        self.gw = ti.Vector.field(2, float, shape=(nf, self.width))
+        self.F = ti.field(float, shape=(nf, self.width))
+        self.Lc = ti.Matrix.field(2, 2, float, shape=nf)  # kernel-gradient correction (M^T)^-1
+        self.overflow = ti.field(ti.i32, shape=())
+        self.outside = ti.field(ti.i32, shape=())
+        self.max_nn = ti.field(ti.i32, shape=())
+
+    # ------------------------------------------------------------------ grid
+    @ti.func
+    def cell_xy(self, x):
+        cx = ti.cast(ti.floor((x[0] - self.x0) / self.cell), ti.i32)
+        cy = ti.cast(ti.floor((x[1] - self.y0) / self.cell), ti.i32)
+        return cx, cy
+
+    @ti.kernel
+    def _bin(self, n: ti.i32):
+        self.outside[None] = 0
+        for c in range(self.n_cells):
+            self.cell_count[c] = 0
+        for i in range(n):
+            cx, cy = self.cell_xy(self.st.x[i])
+            if cx < 0 or cy < 0 or cx >= self.nx or cy >= self.ny:
+                ti.atomic_add(self.outside[None], 1)
+                cx = ti.max(0, ti.min(cx, self.nx - 1))
+                cy = ti.max(0, ti.min(cy, self.ny - 1))
+            c = cy * self.nx + cx
+            self.cell_of[i] = c
+            self.rank[i] = ti.atomic_add(self.cell_count[c], 1)
+
+    @ti.kernel
+    def _scan_scatter(self, n: ti.i32):
+        ti.loop_config(serialize=True)
+        for c in range(self.n_cells + 1):
+            if c == 0:
+                self.cell_start[0] = 0
+            else:
+                self.cell_start[c] = self.cell_start[c - 1] + self.cell_count[c - 1]
+        for i in range(n):
+            self.sorted[self.cell_start[self.cell_of[i]] + self.rank[i]] = i
+
+    def bin(self):
+        n = self.st.n_fluid + self.st.n_img[None]
+        self._bin(n)
+        self._scan_scatter(n)
+        return self.outside[None]
+
+    # ------------------------------------------------------------------ smoothing lengths
+    @ti.func
+    def count_within(self, i, R):
+        xi = self.st.x[i]
+        cx, cy = self.cell_xy(xi)
+        cnt = 0
+        for dj in ti.static(range(-1, 2)):
+            for di in ti.static(range(-1, 2)):
+                ccx, ccy = cx + di, cy + dj
+                if 0 <= ccx < self.nx and 0 <= ccy < self.ny:
+                    c = ccy * self.nx + ccx
+                    for s in range(self.cell_start[c], self.cell_start[c + 1]):
+                        j = self.sorted[s]
+                        if j != i and (xi - self.st.x[j]).norm_sqr() < R * R:
+                            cnt += 1
+        return cnt
+
+    @ti.kernel
+    def _levels(self, dynamic: ti.i32):
+        for i in range(self.st.n_fluid):
+            lev = 0
+            if dynamic:
+                if self.count_within(i, self.tab.radius(0)) < self.n_min:
+                    lo, hi = 1, N_LEVELS - 1  # smallest level with enough neighbours, else the last
+                    while lo < hi:
+                        mid = (lo + hi) // 2
+                        if self.count_within(i, self.tab.radius(mid)) >= self.n_min:
+                            hi = mid
+                        else:
+                            lo = mid + 1
+                    lev = lo
+            self.st.lev[i] = lev
+        for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
+            self.st.lev[k] = self.st.lev[self.st.src[k]]
+
+    # ------------------------------------------------------------------ neighbour table
+    @ti.kernel
+    def _table(self):
+        self.overflow[None] = 0
+        self.max_nn[None] = 0
+        for i in range(self.st.n_fluid):
+            xi = self.st.x[i]
+            li = self.st.lev[i]
+            hi_ = self.tab.h_tab[li]
+            cx, cy = self.cell_xy(xi)
+            k = 0
+            for dj in ti.static(range(-1, 2)):
+                for di in ti.static(range(-1, 2)):
+                    ccx, ccy = cx + di, cy + dj
+                    if 0 <= ccx < self.nx and 0 <= ccy < self.ny:
+                        c = ccy * self.nx + ccx
+                        for s in range(self.cell_start[c], self.cell_start[c + 1]):
+                            j = self.sorted[s]
+                            if j != i:
+                                rij = xi - self.st.x[j]
+                                r2 = rij.norm_sqr()
+                                lj = self.st.lev[j]
+                                hj = self.tab.h_tab[lj]
+                                R = self.tab.support * ti.max(hi_, hj)
+                                if r2 < R * R and r2 > 0.0:
+                                    if k < self.width:
+                                        r = ti.sqrt(r2)
+                                        dw = 0.5 * (self.tab.dwdr(li, r) + self.tab.dwdr(lj, r))
+                                        g = dw / r * rij
+                                        hm = 0.5 * (hi_ + hj)
+                                        self.nbr[i, k] = j
+                                        self.gw[i, k] = g
+                                        self.F[i, k] = rij.dot(g) / (r2 + 0.01 * hm * hm)
+                                    k += 1
+            if k > self.width:
+                ti.atomic_add(self.overflow[None], 1)
+                k = self.width
+            self.nn[i] = k
+            ti.atomic_max(self.max_nn[None], k)
+
+    @ti.kernel
+    def _div_r(self, threshold: float):
+        """div r = trace M with M = sum_j V (r_j - r_i) (x) gW_ij (M = I in a full support), the
+        free-surface flag (div r < threshold and an empty scan cone), and the correction L = (M^T)^-1 that makes gradients exact for linear
+        fields (Bonet & Lok 1999); L = I where M is near singular."""
+        for i in range(self.st.n_fluid):
+            M = ti.Matrix.zero(float, 2, 2)
+            for k in range(self.nn[i]):
+                j = self.nbr[i, k]
+                M += self.V * (self.st.x[j] - self.st.x[i]).outer_product(self.gw[i, k])
+            d = M.trace()
+            self.st.div_r[i] = d
+            surface = 0
+            if d < threshold:
+                # scan test (after Marrone et al. 2010): a true surface particle has no neighbour
+                # in the 45-degree cone along its outward normal -grad C within 2 h_0; a particle
+                # beside an interior void does.
+                gc = ti.Vector([0.0, 0.0])
+                for k in range(self.nn[i]):
+                    gc += self.gw[i, k]
+                n = -gc.normalized(1e-12)
+                surface = 1
+                for k in range(self.nn[i]):
+                    rji = self.st.x[self.nbr[i, k]] - self.st.x[i]
+                    r = rji.norm()
+                    if r < self.scan_radius and rji.dot(n) > 0.7071 * r:
+                        surface = 0
+            self.st.fs[i] = surface
+            det = M.determinant()
+            Lc = ti.Matrix.identity(float, 2)
+            if det > 0.1:
+                Lc = M.transpose().inverse()
+            self.Lc[i] = Lc
+
+    def build(self, fs_threshold: float):
+        """Bin, set levels, fill the table and mark the free surface. Returns (outside, overflow)."""
+        outside = self.bin()
+        self._levels(1 if self.dynamic_h else 0)
+        self._table()
+        self._div_r(fs_threshold)
+        return outside, self.overflow[None]

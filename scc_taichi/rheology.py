@@ -1,0 +1,40 @@
+"""Cross model (regularised Bingham) and the 2D shear-rate magnitude (METHOD.md sections 1-2).
+
+mu_eff = mu_p + (mu_0 - mu_p) / (1 + K gammadot^n),  K = mu_0 / tau_y  [Pa s]
+gammadot = sqrt(2 (du/dx)^2 + 2 (dv/dy)^2 + (du/dy + dv/dx)^2)       [1/s]
+
+tau_y = 0 gives a Newtonian fluid of viscosity mu_p.
+"""
+
+import numpy as np
+import taichi as ti
+
+
+def cross_np(gammadot, mu_p: float, tau_y: float, mu0: float, n: float = 1.0):
+    """Effective viscosity of the Cross model [Pa s]; NumPy twin of :func:`cross`."""
+    g = np.asarray(gammadot, dtype=np.float64)
+    if tau_y <= 0.0:
+        return np.full_like(g, mu_p)
+    K = mu0 / tau_y
+    return mu_p + (mu0 - mu_p) / (1.0 + K * g**n)
+
+
+def shear_rate_np(L):
+    """gammadot from velocity gradients L[..., a, b] = du_a/dx_b."""
+    L = np.asarray(L)
+    return np.sqrt(2 * L[..., 0, 0] ** 2 + 2 * L[..., 1, 1] ** 2 + (L[..., 0, 1] + L[..., 1, 0]) ** 2)
+
+
+@ti.func
+def cross(gammadot, mu_p, tau_y, mu0, n):
+    mu = mu_p
+    if tau_y > 0.0:
+        mu = mu_p + (mu0 - mu_p) / (1.0 + (mu0 / tau_y) * ti.pow(gammadot, n))
+    return mu
+
+
+@ti.func
+def shear_rate(L):
+    """L is a 2x2 ti.Matrix of du_a/dx_b."""
+    s = L[0, 1] + L[1, 0]
+    return ti.sqrt(2.0 * L[0, 0] ** 2 + 2.0 * L[1, 1] ** 2 + s * s)

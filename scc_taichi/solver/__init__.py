@@ -1,0 +1,1 @@
+from .isph import ISPH, StepInfo, SolverError  # noqa: F401

@@ -1,0 +1,434 @@
+"""Incompressible SPH with the paper's three-step projection (METHOD.md sections 4-6).
+
+One step n -> n+1, as :meth:`ISPH.step` reads top to bottom:
+
+0. images (mirrors, ghosts) from r^n; cell sort; smoothing-length levels; neighbour table;
+   free surface (div r < threshold).
+1. body force:      u*  = u^n + dt g                    (paper, non-incremental)
+                    u*  = u^n + dt (g - grad p^n / rho)  (incremental, default: Goda 1979)
+2. viscous stress:  gammadot and mu_eff (Cross) from u* (explicit) or u^n (implicit, lagged);
+   implicit (default): (I - dt (1/rho) div(mu grad)) u** = u*  (Morris Laplacian, CG)
+   explicit (paper):   u** = u* + dt (1/rho) div tau,  tau = mu_eff (grad u + grad u^T)
+3. pressure:        div((1/rho) grad p) = div u** / dt  (Shao-Lo Laplacian, PCG, p = 0 on the
+   free surface, warm start from p^n);  u^{n+1} = u** - dt (1/rho) grad p
+   (incremental: the same for p^{n+1} - p^n, so that p^{n+1} still satisfies p = 0 on the surface)
+4. position:        r^{n+1} = r^n + dt (u^n + u^{n+1}) / 2   (or r^n + dt u^{n+1})
+
+The operators of steps 2-3 are evaluated on the configuration r^n, whose neighbour table is
+built once per step (Lind et al. 2012 do the same); METHOD.md's r* variant would need a second
+neighbour search per step.
+"""
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from .. import kernels as K
+from ..boundary import Boundary, image_capacity
+from ..neighbors import NeighbourSearch
+from ..rheology import cross, shear_rate
+from ..state import ParticleState
+from .cg import CG
+
+
+class SolverError(RuntimeError):
+    """The run cannot go on; the message says what and where."""
+
+
+@dataclass
+class StepInfo:
+    t: float
+    dt: float
+    step: int
+    ppe_iter: int
+    ppe_res: float
+    visc_iter: int
+    visc_res: float
+    max_speed: float
+    n_images: int
+    n_free: int
+    timings: dict
+
+
+@ti.data_oriented
+class ISPH:
+    def __init__(self, cfg, scene):
+        num, mat = cfg.numerics, cfg.material
+        self.cfg, self.scene = cfg, scene
+        self.dx = num.dx
+        self.rho = mat.density
+        self.mass = self.rho * self.dx**2
+        self.V = self.dx**2
+        self.mu_p, self.tau_y = mat.plastic_viscosity, mat.yield_stress
+        self.mu0 = mat.mu0_ratio * mat.plastic_viscosity
+        self.n_cross = mat.cross_exponent
+        self.g = np.asarray(cfg.gravity, dtype=float) if scene.gravity is None else np.asarray(scene.gravity, float)
+        self.h0 = num.h0_over_dx * self.dx
+        self.h_max = self.h0 * (num.h_max_over_h0 if num.dynamic_h else 1.0)
+        self.table = K.KernelTable(num.kernel, self.h0, self.h_max)
+        self.R = self.table.support * self.h_max
+        n_lattice = K.lattice_neighbour_count(num.kernel, num.h0_over_dx)
+        self.n_min = max(1, int(round(num.n_min_fraction * n_lattice)))
+        n_f = len(scene.fluid)
+        if n_f == 0:
+            raise SolverError("the scene holds no fluid particle")
+        ghost_h = (scene.domain[3] - scene.domain[2]) if scene.periodic_x is not None else 0.0
+        cap = image_capacity(scene.walls, self.R, self.dx, num.image_capacity_factor, ghost_h)
+        self.state = st = ParticleState(n_f, cap)
+        width = int(math.ceil(num.neighbour_capacity_factor * math.pi * (self.R / self.dx) ** 2)) + 8
+        xmin, xmax, ymin, ymax = scene.domain
+        m = self.R * 1.05
+        self.bounds = (xmin - m, xmax + m, ymin - m, ymax + m)
+        self.nbrs = NeighbourSearch(st, self.table, self.bounds, width, self.n_min, num.dynamic_h, self.V)
+        self.bnd = Boundary(st, scene.walls, self.R, num.wall_velocity, self.rho, self.g,
+                            scene.periodic_x)
+        self.cg_p = CG(st, self.nbrs, 1)
+        self.cg_u = CG(st, self.nbrs, 2) if num.viscous == "implicit" else None
+        self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
+        self.du = ti.Vector.field(2, float, shape=n_f)    # scratch: velocity increments [m/s]
+        self.p_old = ti.field(float, shape=st.n_total)  # p^n of every slot (incremental projection)
+        self.max_u = ti.field(float, shape=())
+        self.max_a = ti.field(float, shape=())
+        self.max_mu = ti.field(float, shape=())
+        self.bad = ti.field(ti.i32, shape=())
+        self.n_fs = ti.field(ti.i32, shape=())
+        st.load(scene.fluid, scene.velocity, scene.pressure)
+        self.t = 0.0
+        self.step_count = 0
+        self.dt = self.initial_dt()
+        self.last = None
+        self.timings = {k: 0.0 for k in ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")}
+
+    # ================================================================== derived numbers
+    def initial_dt(self) -> float:
+        num = self.cfg.numerics
+        g = float(np.linalg.norm(self.g))
+        dt = num.dt_max
+        if g > 0:
+            dt = min(dt, num.force_factor * math.sqrt(self.h0 / g))
+        if num.viscous == "explicit":
+            dt = min(dt, self.viscous_bound(max(self.mu0 if self.tau_y > 0 else self.mu_p, self.mu_p)))
+        return dt
+
+    def viscous_bound(self, mu_max: float) -> float:
+        return self.cfg.numerics.viscous_dt_factor * self.rho * self.h0**2 / mu_max
+
+    def describe(self) -> dict:
+        return {"fluid_particles": self.state.n_fluid, "image_capacity": self.state.image_capacity,
+                "neighbour_width": self.nbrs.width, "n_min": self.n_min, "h0": self.h0, "h_max": self.h_max,
+                "support_radius": self.R, "cells": [self.nbrs.nx, self.nbrs.ny], "mu0": self.mu0,
+                "mass": self.mass, "walls": len(self.scene.walls),
+                "explicit_viscous_dt_bound": self.viscous_bound(self.mu0 if self.tau_y > 0 else self.mu_p)}
+
+    # ================================================================== kernels of the step
+    @ti.kernel
+    def _body_force(self, dt: float, gx: float, gy: float, incremental: ti.i32):
+        """u* = u^n + dt g  (paper)  or  u* = u^n + dt (g - grad p^n / rho)  (incremental)."""
+        for i in range(self.state.n_fluid):
+            self.state.x_old[i] = self.state.x[i]
+            self.state.u_old[i] = self.state.u[i]
+            a = ti.Vector([gx, gy])
+            if incremental:
+                a -= self.acc[i]
+            self.state.u[i] += dt * a
+
+    @ti.func
+    def grad_u(self, i):
+        L = ti.Matrix.zero(float, 2, 2)
+        for k in range(self.nbrs.nn[i]):
+            j = self.nbrs.nbr[i, k]
+            L -= self.V * (self.state.u[i] - self.state.u[j]).outer_product(self.nbrs.gw[i, k])
+        return L
+
+    @ti.kernel
+    def _viscosity(self):
+        """gammadot and mu_eff from the current velocity (u*); tau for the explicit step."""
+        for i in range(self.state.n_fluid):
+            L = self.grad_u(i)
+            gd = shear_rate(L)
+            mu = cross(gd, self.mu_p, self.tau_y, self.mu0, self.n_cross)
+            self.state.gammadot[i] = gd
+            self.state.mu[i] = mu
+            self.state.tau[i] = mu * (L + L.transpose())
+
+    @ti.kernel
+    def _explicit_viscous(self, dt: float):
+        c = self.mass / (self.rho * self.rho)
+        for i in range(self.state.n_fluid):
+            a = ti.Vector([0.0, 0.0])
+            for k in range(self.nbrs.nn[i]):
+                j = self.nbrs.nbr[i, k]
+                a += c * (self.state.tau[i] + self.state.tau[j]) @ self.nbrs.gw[i, k]
+            self.acc[i] = a
+        for i in range(self.state.n_fluid):
+            self.state.u[i] += dt * self.acc[i]
+
+    @ti.kernel
+    def _assemble_viscous(self, dt: float, shift: float):
+        """w_ik = -dt m (mu_i + mu_k) F_ik / rho^2 ; b_i = u*_i + sum_k w_ik (constant part of u_k) ; x = u*."""
+        c = -dt * self.mass / (self.rho * self.rho)
+        for i in range(self.state.n_fluid):
+            b = self.state.u[i]
+            for k in range(self.nbrs.nn[i]):
+                j = self.nbrs.nbr[i, k]
+                w = c * (self.state.mu[i] + self.state.mu[j]) * self.nbrs.F[i, k]
+                self.cg_u.w[i, k] = w
+                if j >= self.state.n_fluid:
+                    gs = shift * self.state.gn[j]
+                    b += w * (self.state.beta[j] + gs - self.state.A[j] @ gs)
+            self.cg_u.b[i] = b
+            self.cg_u.x[i] = self.state.u[i]
+            self.cg_u.fixed[i] = 0
+
+    @ti.kernel
+    def _take_velocity(self):
+        for i in range(self.state.n_fluid):
+            self.state.u[i] = self.cg_u.x[i]
+
+    @ti.kernel
+    def _assemble_ppe(self, dt: float, incremental: ti.i32) -> ti.i32:
+        """Shao-Lo Laplacian: (A p)_i = sum_k w_ik (p_i - p_k), w_ik = -2 m F_ik / rho^2 >= 0, images
+        p_k = p_src + cp_k. Solves A p^{n+1} = -div u**/dt (+ A p^n, incremental); the known parts
+        go to b: b_i = -div u**_i / dt + sum_k w_ik cp_k (+ (A p^n)_i) ; x = p^n (warm start)."""
+        c = -2.0 * self.mass / (self.rho * self.rho)
+        nfs = 0
+        for i in range(self.state.n_fluid):
+            div = 0.0
+            b = 0.0
+            for k in range(self.nbrs.nn[i]):
+                j = self.nbrs.nbr[i, k]
+                w = c * self.nbrs.F[i, k]
+                self.cg_p.w[i, k] = w
+                div -= self.V * (self.state.u[i] - self.state.u[j]).dot(self.nbrs.gw[i, k])
+                if j >= self.state.n_fluid:
+                    b += w * self.state.cp[j]
+                if incremental:
+                    b += w * (self.state.p[i] - self.state.p[j])
+            self.cg_p.b[i] = ti.Vector([-div / dt + b])
+            self.cg_p.fixed[i] = self.state.fs[i]
+            self.cg_p.x[i] = ti.Vector([self.state.p[i]])
+            nfs += self.state.fs[i]
+        return nfs
+
+    @ti.kernel
+    def _project_mean(self):
+        """Closed domain (no Dirichlet row): remove the mean of b so that A x = b is consistent."""
+        s = 0.0
+        for i in range(self.state.n_fluid):
+            s += self.cg_p.b[i][0]
+        m = s / self.state.n_fluid
+        for i in range(self.state.n_fluid):
+            self.cg_p.b[i][0] -= m
+
+    @ti.kernel
+    def _take_pressure(self):
+        for i in range(self.state.n_fluid + self.state.n_img[None]):
+            self.p_old[i] = self.state.p[i]
+        for i in range(self.state.n_fluid):
+            self.state.p[i] = self.cg_p.x[i][0]
+
+    @ti.kernel
+    def _pressure_accel(self, inc: float, corrected: ti.i32):
+        """acc_i = (grad q / rho)_i for q = p - inc * p_old, either
+        symmetric:  sum_k m (q_i + q_k)/rho^2 gW_ik  (the paper), or
+        corrected:  (1/rho) L_i sum_k V (q_k - q_i) gW_ik  (exact for linear q)."""
+        c = self.mass / (self.rho * self.rho)
+        for i in range(self.state.n_fluid):
+            gp = ti.Vector([0.0, 0.0])
+            qi = self.state.p[i] - inc * self.p_old[i]
+            for k in range(self.nbrs.nn[i]):
+                j = self.nbrs.nbr[i, k]
+                qj = self.state.p[j] - inc * self.p_old[j]
+                if corrected:
+                    gp += (self.V / self.rho) * (qj - qi) * self.nbrs.gw[i, k]
+                else:
+                    gp += c * (qi + qj) * self.nbrs.gw[i, k]
+            if corrected:
+                gp = self.nbrs.Lc[i] @ gp
+            self.acc[i] = gp
+
+    @ti.kernel
+    def _correct(self, dt: float):
+        for i in range(self.state.n_fluid):
+            self.state.u[i] -= dt * self.acc[i]
+
+    @ti.kernel
+    def _move(self, dt: float, trapezoid: ti.i32, dt_prev: float):
+        self.max_u[None] = 0.0
+        self.max_a[None] = 0.0
+        self.max_mu[None] = 0.0
+        self.bad[None] = 0
+        for i in range(self.state.n_fluid):
+            u = self.state.u[i]
+            v = u
+            if trapezoid:
+                v = 0.5 * (self.state.u_old[i] + u)
+            self.state.x[i] = self.state.x_old[i] + dt * v
+            s = u.norm()
+            a = ((u - self.state.u_old[i]) / dt).norm()
+            if not (s < 1e30 and a < 1e30):  # catches NaN and Inf
+                ti.atomic_add(self.bad[None], 1)
+            ti.atomic_max(self.max_u[None], s)
+            ti.atomic_max(self.max_a[None], a)
+            ti.atomic_max(self.max_mu[None], self.state.mu[i])
+
+    @ti.kernel
+    def _shift(self, dt: float, A: float, max_shift: float, near_surface: float, u_ref: float):
+        """Fickian particle shifting: dr_i = -D grad C_i, D = A h U dt, grad C_i = sum_k V gW_ik,
+        U the largest speed of the step (Xu et al. 2009: shifting also where the flow stagnates),
+        tangential only near the free surface (div r below ``near_surface``), at most max_shift;
+        u_i is carried to the shifted position, u_i += (dr . grad) u_i."""
+        for i in range(self.state.n_fluid):
+            gc = ti.Vector([0.0, 0.0])
+            for k in range(self.nbrs.nn[i]):
+                gc += self.V * self.nbrs.gw[i, k]
+            h = self.table.h_tab[self.state.lev[i]]
+            dr = -A * h * u_ref * dt * gc
+            if self.state.div_r[i] < near_surface:
+                n = gc.normalized(1e-12)
+                dr -= dr.dot(n) * n
+            ln = dr.norm()
+            if ln > max_shift:
+                dr *= max_shift / ln
+            self.acc[i] = dr
+        for i in range(self.state.n_fluid):
+            self.du[i] = self.grad_u(i) @ self.acc[i]
+            self.state.x[i] += self.acc[i]
+        for i in range(self.state.n_fluid):
+            self.state.u[i] += self.du[i]
+
+    # ================================================================== the step
+    def step(self) -> StepInfo:
+        num = self.cfg.numerics
+        st = self.state
+        dt = self.dt
+        t0 = time.perf_counter()
+        # --- 0. images, neighbours, smoothing lengths, free surface at r^n -------------------------
+        if self.step_count % num.sort_every == 0:
+            self._sort_fluid()
+        self.bnd.set_time(self.t)
+        over = self.bnd.build()
+        if over:
+            raise SolverError(f"mirror-particle buffer full ({st.image_capacity} slots, {over} more needed) "
+                              f"at t = {self.t:.4f} s; raise numerics.image_capacity_factor")
+        outside, overflow = self.nbrs.build(num.free_surface_div_r)
+        if outside:
+            raise SolverError(f"{outside} particle(s) left the domain {self._fmt_bounds()} at t = {self.t:.4f} s")
+        if overflow:
+            raise SolverError(f"{overflow} particle(s) have more than {self.nbrs.width} neighbours at "
+                              f"t = {self.t:.4f} s; raise numerics.neighbour_capacity_factor")
+        t1 = time.perf_counter()
+        # --- 1. body force --------------------------------------------------------------------------
+        incremental = num.projection == "incremental"
+        corrected = 1 if num.pressure_gradient == "corrected" else 0
+        shift = 0.0 if incremental else dt  # see Boundary.images_velocity
+        implicit = self.cg_u is not None
+        if implicit:
+            # mu_eff of the implicit step is lagged: from u^n, the last divergence-free velocity.
+            # (From u* it would see the whole increment dt g as shear against a no-slip wall.)
+            self.bnd.images_velocity(0.0)
+            self._viscosity()
+        if incremental:
+            self.bnd.images_pressure()
+            self._pressure_accel(0.0, corrected)
+        self._body_force(dt, float(self.g[0]), float(self.g[1]), 1 if incremental else 0)
+        self.bnd.images_velocity(shift)
+        # --- 2. viscous stress (Cross model) --------------------------------------------------------
+        if not implicit:
+            self._viscosity()  # the paper: gammadot and mu_eff from u*
+        self.bnd.images_copy_scalars()
+        visc_it, visc_res = 0, 0.0
+        if implicit:
+            self._assemble_viscous(dt, shift)
+            visc_it, visc_res = self.cg_u.solve(1.0, True, num.preconditioner, num.ssor_omega,
+                                                num.visc_tol, num.visc_max_iter)
+            if not math.isfinite(visc_res) or (visc_res > num.visc_tol and visc_it >= num.visc_max_iter):
+                raise SolverError(f"viscous CG did not converge at t = {self.t:.4f} s: residual {visc_res:.2e} "
+                                  f"after {visc_it} iterations")
+            self._take_velocity()
+        else:
+            self._explicit_viscous(dt)
+        self.bnd.images_velocity(shift)
+        t2 = time.perf_counter()
+        # --- 3. pressure Poisson equation and projection --------------------------------------------
+        nfs = self._assemble_ppe(dt, 1 if incremental else 0)
+        if nfs == 0:
+            self._project_mean()
+        t3 = time.perf_counter()
+        ppe_it, ppe_res = self.cg_p.solve(0.0, False, num.preconditioner, num.ssor_omega,
+                                          num.ppe_tol, num.ppe_max_iter)
+        if not math.isfinite(ppe_res) or (ppe_res > num.ppe_tol and ppe_it >= num.ppe_max_iter):
+            raise SolverError(f"pressure CG did not converge at t = {self.t:.4f} s: residual {ppe_res:.2e} "
+                              f"after {ppe_it} iterations")
+        t4 = time.perf_counter()
+        self._take_pressure()
+        self.bnd.images_pressure()
+        self._pressure_accel(1.0 if incremental else 0.0, corrected)
+        self._correct(dt)
+        # --- 4. positions -----------------------------------------------------------------------------
+        self._move(dt, 1 if num.position_update == "trapezoid" else 0, dt)
+        if num.shifting == "fickian":
+            self.bnd.images_velocity(0.0)
+            self._shift(dt, num.shifting_coefficient, num.shifting_max * self.dx,
+                        min(1.95, num.free_surface_div_r + 0.3), float(self.max_u[None]))
+        if self.scene.periodic_x is not None:
+            self.bnd.wrap()
+        if self.bad[None]:
+            raise SolverError(f"{self.bad[None]} particle(s) have a NaN or infinite velocity at "
+                              f"t = {self.t + dt:.4f} s (the step diverged)")
+        self.t += dt
+        self.step_count += 1
+        max_u = float(self.max_u[None])
+        self.dt = self.next_dt(dt, max_u, float(self.max_a[None]), float(self.max_mu[None]))
+        if self.dt < num.dt_min:
+            raise SolverError(f"time step collapsed to {self.dt:.3e} s (< numerics.dt_min = {num.dt_min:g} s) "
+                              f"at t = {self.t:.4f} s; max speed {max_u:.3g} m/s")
+        t5 = time.perf_counter()
+        tm = {"neighbours": t1 - t0, "viscous": t2 - t1, "ppe_assembly": t3 - t2, "ppe_solve": t4 - t3,
+              "rest": t5 - t4}
+        for k, v in tm.items():
+            self.timings[k] += v
+        self.last = StepInfo(self.t, dt, self.step_count, ppe_it, ppe_res, visc_it, visc_res, max_u,
+                             int(st.n_img[None]), int(nfs), tm)
+        return self.last
+
+    def next_dt(self, dt: float, max_u: float, max_a: float, max_mu: float) -> float:
+        num = self.cfg.numerics
+        h = self.h0
+        wall_u = max((float(np.linalg.norm(w.velocity_at(self.t))) for w in self.scene.walls), default=0.0)
+        u = max(max_u, wall_u)
+        cand = [num.dt_max, dt * num.dt_growth]
+        if u > 0:
+            cand.append(num.cfl * h / u)
+        a = max(max_a, float(np.linalg.norm(self.g)))
+        if a > 0:
+            cand.append(num.force_factor * math.sqrt(h / a))
+        if num.viscous == "explicit" and max_mu > 0:
+            cand.append(self.viscous_bound(max_mu))
+        return min(cand)
+
+    def _fmt_bounds(self):
+        b = self.bounds
+        return f"x in [{b[0]:.3f}, {b[1]:.3f}] m, y in [{b[2]:.3f}, {b[3]:.3f}] m"
+
+    def _sort_fluid(self):
+        """Reorder fluid particles by cell and 4x4 sub-cell: neighbours close in memory."""
+        x = self.state.x.to_numpy()[: self.state.n_fluid]
+        c = self.nbrs.cell / 4.0
+        ix = np.floor((x[:, 0] - self.bounds[0]) / c).astype(np.int64)
+        iy = np.floor((x[:, 1] - self.bounds[2]) / c).astype(np.int64)
+        cx, sx, cy, sy = ix // 4, ix % 4, iy // 4, iy % 4
+        key = ((cy * self.nbrs.nx + cx) * 16 + sy * 4 + sx)
+        order = np.argsort(key, kind="stable")
+        self.state.permute_fluid(order)
+
+    # ================================================================== snapshots
+    def snapshot(self) -> dict:
+        st = self.state
+        nf = st.n_fluid
+        return {"x": st.x.to_numpy()[:nf], "u": st.u.to_numpy()[:nf], "p": st.p.to_numpy()[:nf],
+                "gammadot": st.gammadot.to_numpy(), "mu": st.mu.to_numpy()[:nf], "fs": st.fs.to_numpy(),
+                "lev": st.lev.to_numpy()[:nf], "pid": st.pid.to_numpy()}

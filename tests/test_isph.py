@@ -1,0 +1,162 @@
+"""The ISPH core against exact solutions: PPE operator and CG, hydrostatic tank, Bingham plates."""
+import math
+
+import numpy as np
+import pytest
+
+from conftest import TABLE1, WATER, make_config
+from scc_taichi import scenes
+from scc_taichi.solver import ISPH
+
+
+def _sim(cfg, cold=False):
+    sc = scenes.build(cfg)
+    if cold:
+        sc.pressure = None
+    return ISPH(cfg, sc)
+
+
+def _prepare(sim):
+    """Images, neighbours and the PPE coefficients at the initial configuration."""
+    sim.bnd.set_time(0.0)
+    assert sim.bnd.build() == 0
+    sim.nbrs.build(sim.cfg.numerics.free_surface_div_r)
+    sim._assemble_ppe(1e-3, 0)
+
+
+def _run(sim, t_end, check=None):
+    n0 = sim.state.n_fluid
+    while sim.t < t_end - 1e-12:
+        sim.step()
+        if check is not None:
+            check(sim)
+    assert sim.state.n_fluid == n0
+    return sim.snapshot()
+
+
+# ---------------------------------------------------------------------------------- PPE
+def test_ppe_operator_is_the_laplacian():
+    """(M p)_i = -div((1/rho) grad p)_i: for p = x^2 + y^2 that is -4/rho away from the boundary."""
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER, {"dx": 0.004})
+    sim = _sim(cfg)
+    _prepare(sim)
+    x = sim.state.x.to_numpy()
+    p = (x[:, 0] ** 2 + x[:, 1] ** 2)
+    sim.state.p.from_numpy(p.astype(np.float32))
+    cg = sim.cg_p
+    cg.x.from_numpy(p[: cg.n, None].astype(np.float32))
+    cg.fixed.fill(0)
+    cg.apply_to(cg.x, cg.b, 0.0, False)
+    # images carry p_src, not p at their own position: use interior rows only (whole support in fluid)
+    xf = x[: cg.n]
+    R = sim.R
+    inner = (xf[:, 0] > R) & (xf[:, 0] < 0.1 - R) & (xf[:, 1] > R) & (xf[:, 1] < 0.1 - R)
+    Mp = cg.b.to_numpy()[inner, 0]
+    assert inner.sum() > 100
+    np.testing.assert_allclose(Mp, -4.0 / 1000.0, rtol=0.02)
+
+
+@pytest.mark.parametrize("preconditioner", ["jacobi", "ssor"])
+def test_cg_recovers_manufactured_pressure(preconditioner):
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER,
+                      {"dx": 0.004, "preconditioner": preconditioner})
+    sim = _sim(cfg)
+    _prepare(sim)
+    cg = sim.cg_p
+    fs = sim.state.fs.to_numpy().astype(bool)
+    x = sim.state.x.to_numpy()[: cg.n]
+    ys = x[fs, 1].mean()
+    p_exact = 1000 * 9.81 * (ys - x[:, 1]) * (1.0 + 0.5 * np.sin(np.pi * x[:, 0] / 0.1))
+    p_exact[fs] = 0.0
+    cg.x.from_numpy(p_exact[:, None].astype(np.float32))
+    cg.apply_to(cg.x, cg.b, 0.0, False)
+    cg.x.fill(0.0)
+    it, res = cg.solve(0.0, False, preconditioner, 1.5, 1e-6, 2000)
+    assert res <= 1e-6
+    got = cg.x.to_numpy()[:, 0]
+    err = np.abs(got - p_exact).max() / np.abs(p_exact).max()
+    assert err < 2e-4, err
+    if preconditioner == "ssor":
+        sim2 = _sim(make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER, {"dx": 0.004}))
+        _prepare(sim2)
+        sim2.cg_p.x.from_numpy(p_exact[:, None].astype(np.float32))
+        sim2.cg_p.apply_to(sim2.cg_p.x, sim2.cg_p.b, 0.0, False)
+        sim2.cg_p.x.fill(0.0)
+        it_jacobi, _ = sim2.cg_p.solve(0.0, False, "jacobi", 1.5, 1e-6, 2000)
+        assert it < 0.6 * it_jacobi, (it, it_jacobi)
+
+
+# ---------------------------------------------------------------------------------- hydrostatic
+def test_hydrostatic_tank_after_one_second():
+    H, W, dx = 0.1, 0.1, 0.004
+    cfg = make_config({"type": "tank", "width": W, "fluid_height": H, "wall_height": 0.12}, WATER, {"dx": dx})
+    sim = _sim(cfg)  # the scene starts at rest with the hydrostatic pressure of the fill height H
+
+    def inside(s):
+        x = s.state.x.to_numpy()[: s.state.n_fluid]
+        assert x[:, 0].min() > 0 and x[:, 0].max() < W and x[:, 1].min() > 0, "a particle crossed a wall"
+
+    snap = _run(sim, 1.0, inside)
+    x, p, u = snap["x"], snap["p"], snap["u"]
+    speed = np.linalg.norm(u, axis=1).max()
+    assert speed < 1e-3 * math.sqrt(9.81 * H), speed
+    # p = 0 is imposed at the free-surface particles' centres: that level (not the fill height H,
+    # dx/2 above it) is the surface of the discrete problem, so the solver moves p there
+    ys = x[snap["fs"].astype(bool), 1].mean()
+    assert abs(ys - (H - dx / 2)) < 0.25 * dx
+    below = x[:, 1] < ys - 1.5 * dx  # away from the top two layers
+    exact = 1000 * 9.81 * (ys - x[below, 1])
+    rel = np.abs(p[below] - exact) / exact
+    assert rel.max() < 0.02, rel.max()
+
+
+# ---------------------------------------------------------------------------------- Bingham plates
+def _bingham_profile(y, H, rho, G, mu_p, tau_y):
+    y = np.abs(y)
+    y0 = tau_y / (rho * G)
+    u = rho * G / (2 * mu_p) * (H**2 - y**2) - tau_y / mu_p * (H - y)
+    u0 = rho * G / (2 * mu_p) * (H**2 - y0**2) - tau_y / mu_p * (H - y0)
+    return np.where(y < y0, u0, u)
+
+
+def test_bingham_plates_steady_profile():
+    H, dx = 0.025, 0.001
+    rho, mu_p, tau_y = TABLE1["density"], TABLE1["plastic_viscosity"], TABLE1["yield_stress"]
+    G = tau_y / (0.4 * H) / rho  # plug half-width 0.4 H
+    cfg = make_config({"type": "plates", "gap": 2 * H, "length": 0.02, "body_force": G},
+                      dict(TABLE1, mu0_ratio=1000.0), {"dx": dx, "wall_velocity": "no_slip"})
+    sim = _sim(cfg)
+    bound = sim.describe()["explicit_viscous_dt_bound"]
+
+    def inside(s):
+        y = s.state.x.to_numpy()[: s.state.n_fluid, 1]
+        assert np.abs(y).max() < H, "a particle crossed a plate"
+        # mu_0 = 1000 mu_p runs at the CFL/force step, far above the explicit viscous bound
+        assert s.last.dt > 1e4 * bound
+
+    snap = _run(sim, 1.0, inside)
+    y, u = snap["x"][:, 1], snap["u"][:, 0]
+    ue = _bingham_profile(y, H, rho, G, mu_p, tau_y)
+    l2 = math.sqrt(np.mean((u - ue) ** 2) / np.mean(ue**2))
+    assert l2 < 0.03, l2
+    assert np.abs(snap["u"][:, 1]).max() < 1e-3 * ue.max()
+    # plug: where the shear rate is below 0.05 1/s (Bingham: zero inside, (rho G |y| - tau_y)/mu_p
+    # outside, so the exact edge of that set is y0 + 0.05 mu_p / (rho G))
+    gd = snap["gammadot"]
+    plug = np.abs(y[gd < 0.05]).max()
+    plug_exact = tau_y / (rho * G) + 0.05 * mu_p / (rho * G)
+    assert abs(plug - plug_exact) < 1.5 * dx, (plug, plug_exact)
+    assert abs(plug_exact - 0.4 * H) < 0.1 * H
+
+
+def test_explicit_viscosity_respects_its_bound():
+    cfg = make_config({"type": "plates", "gap": 0.02, "length": 0.02, "body_force": 2.0},
+                      dict(TABLE1, yield_stress=0.0, plastic_viscosity=20.0), {"dx": 0.002, "viscous": "explicit"})
+    sim = _sim(cfg)
+    h0 = sim.h0
+    for _ in range(60):
+        info = sim.step()
+        mu_max = float(sim.max_mu[None])
+        assert info.dt <= 0.125 * 2380 * h0**2 / 20.0 * (1 + 1e-6)
+        assert mu_max == pytest.approx(20.0, rel=1e-5)
+    assert np.isfinite(sim.snapshot()["u"]).all()
