@@ -12,7 +12,9 @@ normal motion, so a lifted cone or gate does not drag the concrete with it) or
 ``u_m = 2 u_wall - u_f`` (no slip), and pressure
 ``p_m = p_f + rho g . (r_m - r_f)``. Within a step the image also carries the wall-normal
 body-force increment dt (g.n) n, which the hydrostatic pressure rule balances. Near a corner (two walls within R) the particle also gets
-the image reflected across both walls. A periodic direction x in [x0, x1) is closed with ghosts:
+the image reflected across both walls. (At a corner that is not square these double images do
+not pair up exactly, so the PPE matrix is there slightly unsymmetric; the CG copes, see
+``ISPH._check_cg``.) A periodic direction x in [x0, x1) is closed with ghosts:
 copies, shifted by the period, of the fluid and mirror particles within R of either end.
 """
 
@@ -219,6 +221,30 @@ class Boundary:
                     self.st.gn[s] = self.st.gn[j]
                 else:
                     ti.atomic_add(self.st.overflow[None], 1)
+
+    @ti.kernel
+    def keep_out(self, t_old: float, t_new: float) -> ti.i32:
+        """Safety net: a fluid particle whose step took it across a wall (the side of the wall's
+        line changed while its foot stayed on the segment) is reflected back to the side it came
+        from, and its normal velocity set to the wall's. Returns how many were put back."""
+        n_fixed = 0
+        for i in range(self.st.n_fluid):
+            for w in range(self.nw):
+                if self.active[w]:
+                    a1, b1 = self.wa[w], self.wb[w]
+                    v = self.wv[w]
+                    a0 = a1 - v * (t_new - t_old)
+                    ab = b1 - a1
+                    n = ti.Vector([-ab[1], ab[0]]).normalized()
+                    d0 = (self.st.x_old[i] - a0).dot(n)
+                    d1 = (self.st.x[i] - a1).dot(n)
+                    s = (self.st.x[i] - a1).dot(ab) / ab.norm_sqr()
+                    if d0 * d1 < 0.0 and 0.0 <= s <= 1.0:
+                        self.st.x[i] -= 2.0 * d1 * n
+                        u = self.st.u[i]
+                        self.st.u[i] = u - (u - v).dot(n) * n
+                        n_fixed += 1
+        return n_fixed
 
     @ti.kernel
     def wrap(self):

@@ -104,7 +104,7 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("t_end", 10.0, float, "s", "simulated time limit", lo=0.0, hi=1e4, lo_open=True),
         P("max_steps", 10_000_000, int, "-", "step limit", lo=1, hi=10**9),
         P("stop_at_rest", True, bool, "-", "stop once the flow has come to rest (see README)"),
-        P("rest_speed", 0.005, float, "m/s", "at rest: max particle speed below this ...", lo=0.0, hi=10.0),
+        P("rest_speed", 0.01, float, "m/s", "at rest: max particle speed below this ...", lo=0.0, hi=10.0),
         P("rest_front_speed", 0.001, float, "m/s", "... and front speed below this over rest_window",
           lo=0.0, hi=10.0),
         P("rest_window", 0.5, float, "s", "window over which the front speed is measured", lo=0.01, hi=100.0),

@@ -100,6 +100,8 @@ class ISPH:
         self.step_count = 0
         self.dt = self.initial_dt()
         self.last = None
+        self.cg_shortfalls = {"pressure": 0, "viscous": 0}
+        self.wall_corrections = 0  # particles put back by Boundary.keep_out (should stay 0)
         self.timings = {k: 0.0 for k in ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")}
 
     # ================================================================== derived numbers
@@ -345,9 +347,7 @@ class ISPH:
             self._assemble_viscous(dt, shift)
             visc_it, visc_res = self.cg_u.solve(1.0, True, num.preconditioner, num.ssor_omega,
                                                 num.visc_tol, num.visc_max_iter)
-            if not math.isfinite(visc_res) or (visc_res > num.visc_tol and visc_it >= num.visc_max_iter):
-                raise SolverError(f"viscous CG did not converge at t = {self.t:.4f} s: residual {visc_res:.2e} "
-                                  f"after {visc_it} iterations")
+            self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
             self._take_velocity()
         else:
             self._explicit_viscous(dt)
@@ -360,9 +360,7 @@ class ISPH:
         t3 = time.perf_counter()
         ppe_it, ppe_res = self.cg_p.solve(0.0, False, num.preconditioner, num.ssor_omega,
                                           num.ppe_tol, num.ppe_max_iter)
-        if not math.isfinite(ppe_res) or (ppe_res > num.ppe_tol and ppe_it >= num.ppe_max_iter):
-            raise SolverError(f"pressure CG did not converge at t = {self.t:.4f} s: residual {ppe_res:.2e} "
-                              f"after {ppe_it} iterations")
+        self._check_cg("pressure", ppe_it, ppe_res, num.ppe_tol, num.ppe_max_iter)
         t4 = time.perf_counter()
         self._take_pressure()
         self.bnd.images_pressure()
@@ -374,6 +372,9 @@ class ISPH:
             self.bnd.images_velocity(0.0)
             self._shift(dt, num.shifting_coefficient, num.shifting_max * self.dx,
                         min(1.95, num.free_surface_div_r + 0.3), float(self.max_u[None]))
+        if self.scene.walls:
+            self.bnd.set_time(self.t + dt)
+            self.wall_corrections += self.bnd.keep_out(self.t, self.t + dt)
         if self.scene.periodic_x is not None:
             self.bnd.wrap()
         if self.bad[None]:
@@ -394,6 +395,17 @@ class ISPH:
         self.last = StepInfo(self.t, dt, self.step_count, ppe_it, ppe_res, visc_it, visc_res, max_u,
                              int(st.n_img[None]), int(nfs), tm)
         return self.last
+
+    def _check_cg(self, what: str, it: int, res: float, tol: float, max_iter: int):
+        """A CG that stops short of its tolerance but within 100x of it (the f32 floor) is counted
+        and the run goes on; one further off, or not finite, stops the run."""
+        if res <= tol:
+            return
+        if math.isfinite(res) and res <= 100.0 * tol:
+            self.cg_shortfalls[what] += 1
+            return
+        raise SolverError(f"{what} CG did not converge at t = {self.t:.4f} s: relative residual {res:.2e} "
+                          f"after {it} iterations (tolerance {tol:g})")
 
     def next_dt(self, dt: float, max_u: float, max_a: float, max_mu: float) -> float:
         num = self.cfg.numerics

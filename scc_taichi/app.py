@@ -1,0 +1,168 @@
+"""One run: config -> scene -> solver -> step loop -> metrics and frames -> the run folder.
+
+At rest (``run.stop_at_rest``): after ``rest_min_time`` and once the scene allows it (the slump
+cone has cleared the concrete), the largest particle speed is below ``rest_speed`` and the
+scene's front (the slump spread) has moved less than ``rest_front_speed * rest_window`` over the
+last ``rest_window`` seconds.
+"""
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import io, metrics, render, scenes
+from .solver import ISPH, SolverError
+
+
+@dataclass
+class RunResult:
+    run_dir: Path
+    summary: dict
+    ok: bool
+
+
+def _frame_times(run, t_end):
+    ts = set(round(float(t), 9) for t in run.frame_times if t <= t_end)
+    if run.frame_interval > 0:
+        n = int(math.floor(t_end / run.frame_interval + 1e-9))
+        ts.update(round(k * run.frame_interval, 9) for k in range(n + 1))
+    return sorted(ts)
+
+
+def _fmt_eta(seconds):
+    if not math.isfinite(seconds):
+        return "?"
+    m, s = divmod(int(seconds), 60)
+    return f"{m}:{s:02d}"
+
+
+def run(cfg, out_root: str | None = None, log=print) -> RunResult:
+    t_wall0 = time.perf_counter()
+    scene = scenes.build(cfg)
+    sim = ISPH(cfg, scene)
+    r = cfg.run
+    run_dir = io.new_run_dir(out_root or r.output_dir, r.name or cfg.scene_type)
+    resolved = cfg.as_dict()
+    resolved["derived"] = sim.describe()
+    io.write_json(run_dir / "config.json", resolved)
+    log(f"scc-taichi: {cfg.scene_type}, {sim.state.n_fluid} particles, dx = {cfg.numerics.dx * 1e3:g} mm -> {run_dir}")
+
+    mets = metrics.for_scene(cfg, scene, sim)
+    renderer = None
+    frame_paths = {f: [] for f in r.fields}
+    if r.render and r.fields:
+        renderer = render.Renderer(scene.view, r.resolution, sim.state.n_fluid, cfg.numerics.dx, r.renderer,
+                                   len(scene.walls))
+        if renderer.notice:
+            log(renderer.notice)
+        (run_dir / "frames").mkdir()
+    ranges = render.field_ranges(cfg, scene)
+    frame_ts = _frame_times(r, r.t_end) if renderer else []
+    next_frame = 0
+
+    rows = []
+    fronts = []  # (t, front)
+    sample_dt = min(0.01, r.t_end / 100)
+    next_sample = 0.0
+    status, message = "t_end", ""
+    last_progress = time.perf_counter()
+    t_first_step = None
+
+    def draw(snap, t):
+        walls = [w.endpoints(t) for w in scene.walls]
+        values = {"velocity": np.linalg.norm(snap["u"], axis=1), "pressure": snap["p"],
+                  "shear_rate": snap["gammadot"], "viscosity": snap["mu"]}
+        k = len(frame_paths[r.fields[0]])
+        for f in r.fields:
+            img = renderer.frame(snap["x"], values[f], f, ranges[f], t, walls, title=cfg.scene_type)
+            path = run_dir / "frames" / f"{f}_{k:04d}.png"
+            io.save_png(path, img)
+            frame_paths[f].append(path)
+
+    snap = sim.snapshot()
+    if frame_ts and frame_ts[0] <= 0.0:
+        draw(snap, 0.0)
+        next_frame = 1
+    try:
+        while sim.t < r.t_end - 1e-12 and sim.step_count < r.max_steps:
+            info = sim.step()
+            if t_first_step is None:
+                t_first_step = time.perf_counter() - t_wall0
+            need_frame = next_frame < len(frame_ts) and sim.t >= frame_ts[next_frame] - 1e-9
+            if sim.t >= next_sample - 1e-12 or need_frame:
+                snap = sim.snapshot()
+                row = mets.sample(snap, info)
+                rows.append(row)
+                next_sample = sim.t + sample_dt
+                f = mets.front(snap["x"])
+                if f is not None:
+                    fronts.append((sim.t, f))
+                if need_frame:
+                    draw(snap, sim.t)
+                    while next_frame < len(frame_ts) and frame_ts[next_frame] <= sim.t + 1e-9:
+                        next_frame += 1
+                if r.stop_at_rest and _at_rest(cfg, mets, snap, row, fronts, sim.t):
+                    status = "rest"
+                    break
+            now = time.perf_counter()
+            if r.progress_interval > 0 and now - last_progress >= r.progress_interval:
+                last_progress = now
+                el = now - t_wall0
+                eta = el / sim.t * (r.t_end - sim.t) if sim.t > 0 else float("inf")
+                log(f"  t = {sim.t:7.3f} s  step {sim.step_count:6d}  dt = {info.dt:.2e} s  "
+                    f"PPE {info.ppe_iter:4d} it  visc {info.visc_iter:4d} it  max|u| = {info.max_speed:.3f} m/s  "
+                    f"wall {el:6.1f} s  ETA <= {_fmt_eta(eta)}")
+    except SolverError as e:
+        status, message = "failed", str(e)
+        log(f"error: {message}")
+    except KeyboardInterrupt:
+        status, message = "interrupted", "interrupted by the user"
+        log("interrupted: writing what the run has made so far")
+
+    snap = sim.snapshot()
+    if renderer and (not frame_paths[r.fields[0]] or status in ("rest", "failed", "interrupted")):
+        draw(snap, sim.t)  # the final state
+    wall = time.perf_counter() - t_wall0
+    cols = mets.columns
+    io.write_csv(run_dir / "timeseries.csv", rows, cols)
+    summary = {"scene": cfg.scene_type, "status": status, "message": message, "time_s": sim.t,
+               "steps": sim.step_count, "particles": sim.state.n_fluid,
+               "mirror_particles_last_step": sim.last.n_images if sim.last else 0,
+               "walls": len(scene.walls), "wall_time_s": wall, "first_step_s": t_first_step,
+               "mean_dt_s": sim.t / max(1, sim.step_count),
+               "wall_s_per_simulated_s": wall / sim.t if sim.t > 0 else None,
+               "us_per_particle_step": 1e6 * sum(sim.timings.values()) / max(1, sim.step_count * sim.state.n_fluid),
+               "stage_seconds": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
+               "wall_corrections": sim.wall_corrections,
+               "renderer": renderer.backend if renderer else None}
+    summary.update(mets.summary(rows, snap))
+    if rows:
+        mets.plots(rows, run_dir)
+    if renderer and r.gif:
+        for f, paths in frame_paths.items():
+            if paths:
+                render.save_gif(run_dir / f"{f}.gif", paths)
+    io.write_json(run_dir / "summary.json", summary)
+    log(f"done ({status}) in {wall:.1f} s: {sim.step_count} steps to t = {sim.t:.3f} s; results in {run_dir}")
+    for k in ("final_spread_m", "analytic_spread_2d_m", "spread_relative_difference", "T500_s"):
+        if k in summary:
+            v = summary[k]
+            log(f"  {k} = {v:.4g}" if isinstance(v, float) else f"  {k} = {v}")
+    return RunResult(run_dir, summary, status in ("rest", "t_end"))
+
+
+def _at_rest(cfg, mets, snap, row, fronts, t) -> bool:
+    r = cfg.run
+    if t < r.rest_min_time or not mets.ready_for_rest(t, snap):
+        return False
+    if row["max_speed"] >= r.rest_speed:
+        return False
+    if fronts:
+        old = [f for (tt, f) in fronts if tt <= t - r.rest_window]
+        if not old:
+            return False
+        if abs(fronts[-1][1] - old[-1]) > r.rest_front_speed * r.rest_window:
+            return False
+    return True

@@ -1,0 +1,102 @@
+"""End to end: a coarse slump run and its outputs, the renderer fallback, bad input."""
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from conftest import ROOT
+
+PY = sys.executable
+
+
+def test_coarse_slump_end_to_end(tmp_path):
+    from scc_taichi import app, config
+
+    cfg = config.load(ROOT / "configs" / "slump_coarse.json", ["run.frame_interval=1.0", "run.progress_interval=0"])
+    res = app.run(cfg, str(tmp_path), log=lambda *a: None)
+    d = res.run_dir
+    assert d.parent == tmp_path
+    s = json.loads((d / "summary.json").read_text())
+    assert s["status"] == "rest", s["message"]
+    assert res.ok
+    # files are there and well formed
+    for f in ("config.json", "timeseries.csv", "spread_vs_time.png", "velocity.gif", "pressure.gif",
+              "shear_rate.gif"):
+        assert (d / f).stat().st_size > 0, f
+    frames = sorted((d / "frames").glob("velocity_*.png"))
+    assert len(frames) >= 3
+    im = Image.open(frames[-1])
+    assert im.size[0] > 300 and np.asarray(im).std() > 5  # a picture, not a blank
+    gif = Image.open(d / "velocity.gif")
+    assert getattr(gif, "n_frames", 1) == len(frames)
+    rows = list(csv.DictReader(open(d / "timeseries.csv")))
+    cols = rows[0].keys()
+    for c in ("time", "spread", "left_front", "right_front", "max_speed", "kinetic_energy", "ppe_iterations", "dt"):
+        assert c in cols
+    t = np.array([float(r["time"]) for r in rows])
+    spread = np.array([float(r["spread"]) for r in rows])
+    assert np.all(np.diff(t) > 0)
+    # the spread grows (up to particle jitter at the front) and stops
+    assert np.all(np.diff(spread) > -0.5 * 0.008)
+    assert spread[-1] > 0.5
+    late = t > t[-1] - 0.5
+    assert spread[late].max() - spread[late].min() < 0.001 * 0.5 + 1e-6
+    # the summary's numbers
+    assert s["particles"] > 600 and s["steps"] > 100
+    assert abs(s["analytic_spread_2d_m"] - 1.236) < 0.002
+    assert s["final_spread_m"] == pytest.approx(spread[-1], rel=1e-5)
+    assert s["T500_s"] is not None and 0.1 < s["T500_s"] < 3.0
+    assert s["spread_relative_difference"] == pytest.approx((spread[-1] - 1.2363) / 1.2363, abs=2e-3)
+    resolved = json.loads((d / "config.json").read_text())
+    assert resolved["numerics"]["dx"] == 0.008 and resolved["material"]["yield_stress"] == 56.3
+    assert resolved["derived"]["fluid_particles"] == s["particles"]
+
+
+def _main(args, env=None, timeout=300):
+    e = dict(os.environ)
+    e.update(env or {})
+    return subprocess.run([PY, str(ROOT / "main.py"), *args], capture_output=True, text=True, env=e,
+                          timeout=timeout, cwd=ROOT)
+
+
+def test_renderer_falls_back_without_vulkan(tmp_path):
+    r = _main(["--config", "configs/tank.json", "--out", str(tmp_path), "--set", "run.t_end=0.02",
+               "--set", "run.frame_interval=0.01", "--set", "run.progress_interval=0"],
+              env={"VK_ICD_FILENAMES": "/nonexistent/icd.json"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    notices = [line for line in r.stdout.splitlines() if "GGUI unavailable" in line]
+    assert len(notices) == 1 and "matplotlib" in notices[0]
+    (d,) = list(tmp_path.iterdir())
+    s = json.loads((d / "summary.json").read_text())
+    assert s["renderer"] == "matplotlib"
+    frames = sorted((d / "frames").glob("pressure_*.png"))
+    assert len(frames) >= 2 and np.asarray(Image.open(frames[0])).std() > 5
+
+
+@pytest.mark.parametrize("args,field", [
+    (["--set", "numerics.cfll=0.1"], "numerics.cfll"),
+    (["--set", "numerics.cfl=-1"], "numerics.cfl"),
+    (["--set", "material.yield_stress=NaN"], "material.yield_stress"),
+    (["--set", "numerics.kernel=\"gaussian\""], "numerics.kernel"),
+])
+def test_bad_input_one_line_exit_2_nothing_written(tmp_path, args, field):
+    r = _main(["--config", "configs/slump_coarse.json", "--out", str(tmp_path / "out"), *args])
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and field in err[0] and "allowed" in err[0], r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_and_malformed_config(tmp_path):
+    r = _main(["--config", str(tmp_path / "nope.json")])
+    assert r.returncode == 2 and "not found" in r.stderr
+    bad = tmp_path / "bad.json"
+    bad.write_text("{\"scene\": {\"type\": \"slump\",}")
+    r = _main(["--config", str(bad)])
+    assert r.returncode == 2 and "not valid JSON" in r.stderr and len(r.stderr.strip().splitlines()) == 1

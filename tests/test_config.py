@@ -1,0 +1,58 @@
+"""Configuration: every key declared once, unknown keys and bad values rejected by name."""
+import math
+
+import pytest
+
+from scc_taichi import config
+from scc_taichi.config import ConfigError
+
+
+def test_defaults_resolve():
+    cfg = config.from_dict({"scene": {"type": "slump"}})
+    assert cfg.material.density == 2380.0 and cfg.material.plastic_viscosity == 48.4
+    assert cfg.material.yield_stress == 56.3 and cfg.numerics.cfl == 0.2
+    assert cfg.scene.base_diameter == 0.2 and cfg.scene.height == 0.3
+    with pytest.raises(AttributeError):
+        cfg.numerics.cfl = 0.3
+    with pytest.raises(AttributeError):
+        _ = cfg.numerics.no_such_key
+
+
+@pytest.mark.parametrize("raw,msg", [
+    ({"scene": {"type": "slump", "heigth": 0.3}}, "scene.heigth: unknown key"),
+    ({"scene": {"type": "cube"}}, "scene.type"),
+    ({"scene": {"type": "slump"}, "numerics": {"dx": 0.0}}, "numerics.dx"),
+    ({"scene": {"type": "slump"}, "numerics": {"dx": "2mm"}}, "numerics.dx"),
+    ({"scene": {"type": "slump"}, "material": {"density": -5}}, "material.density"),
+    ({"scene": {"type": "slump"}, "material": {"yield_stress": math.nan}}, "material.yield_stress"),
+    ({"scene": {"type": "slump"}, "numerics": {"ppe_max_iter": 2.5}}, "numerics.ppe_max_iter"),
+    ({"scene": {"type": "slump"}, "numerics": {"dynamic_h": 1}}, "numerics.dynamic_h"),
+    ({"scene": {"type": "slump"}, "run": {"fields": ["speed"]}}, "run.fields"),
+    ({"scene": {"type": "slump"}, "gravity": [0, "down"]}, "gravity"),
+    ({"scene": {"type": "slump", "top_diameter": 0.3}}, "scene.top_diameter"),
+    ({"scene": {"type": "slump"}, "extra": 1}, "extra: unknown top-level key"),
+])
+def test_rejections_name_the_field(raw, msg):
+    with pytest.raises(ConfigError) as e:
+        config.from_dict(raw)
+    assert msg in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_overrides_go_through_the_same_checks(tmp_path):
+    p = tmp_path / "c.json"
+    p.write_text('{"scene": {"type": "slump"}}')
+    cfg = config.load(p, ["numerics.cfl=0.1", "run.name=abc"])
+    assert cfg.numerics.cfl == 0.1 and cfg.run.name == "abc"
+    with pytest.raises(ConfigError, match="numerics.cfl"):
+        config.load(p, ["numerics.cfl=5"])
+    with pytest.raises(ConfigError, match="expected section.key=value"):
+        config.load(p, ["cfl=0.1"])
+
+
+def test_every_parameter_has_unit_and_description():
+    for params in list(config.SECTIONS.values()) + list(config.SCENE_PARAMS.values()):
+        for p in params:
+            assert p.unit and p.doc, p.key
+            if p.kind in (int, float):
+                assert p.lo is not None and p.hi is not None, p.key
