@@ -145,6 +145,8 @@ def run(cfg, out_root: str | None = None, log=print) -> RunResult:
             if paths:
                 render.save_gif(run_dir / f"{f}.gif", paths)
     io.write_json(run_dir / "summary.json", summary)
+    if renderer:
+        renderer.close()
     log(f"done ({status}) in {wall:.1f} s: {sim.step_count} steps to t = {sim.t:.3f} s; results in {run_dir}")
     for k in ("final_spread_m", "analytic_spread_2d_m", "spread_relative_difference", "T500_s"):
         if k in summary:

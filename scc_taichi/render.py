@@ -81,8 +81,11 @@ class Renderer:
 
     # ------------------------------------------------------------------ GGUI
     def _init_ggui(self):
+        import os
+
         import taichi as ti
 
+        self._imgui_existed = os.path.exists("imgui.ini")
         L = self.layout
         self._window = ti.ui.Window("scc-taichi", (L.plot_w, L.plot_h), show_window=False)
         self._canvas = self._window.get_canvas()
@@ -105,6 +108,16 @@ class Renderer:
         img = self._window.get_image_buffer_as_numpy()  # (w, h, 4) floats, origin bottom-left
         img = np.clip(np.flip(np.transpose(img[:, :, :3], (1, 0, 2)), axis=0) * 255, 0, 255).astype(np.uint8)
         return Image.fromarray(img, "RGB")
+
+    def close(self):
+        """Destroy the GGUI window, and the imgui.ini that GGUI leaves in the working folder."""
+        import os
+
+        if self._window is not None:
+            self._window.destroy()
+            self._window = None
+            if not self._imgui_existed and os.path.exists("imgui.ini"):
+                os.remove("imgui.ini")
 
     # ------------------------------------------------------------------ matplotlib
     def _draw_mpl(self, x, rgb, walls):
