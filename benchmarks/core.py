@@ -49,7 +49,9 @@ def bingham(dx, mu0_ratio, t_end=1.0):
                                          "mu0_ratio": mu0_ratio},
                             "numerics": {"dx": dx, "wall_velocity": "no_slip"}})
     sim = ISPH(cfg, scenes.build(cfg))
+    sim.step()  # compile
     t0 = time.perf_counter()
+    n0 = sim.step_count
     while sim.t < t_end:
         sim.step()
     wall = time.perf_counter() - t0
@@ -59,7 +61,7 @@ def bingham(dx, mu0_ratio, t_end=1.0):
     ue = np.where(y < y0, rho * G / (2 * mu_p) * (H**2 - y0**2) - tau / mu_p * (H - y0),
                   rho * G / (2 * mu_p) * (H**2 - y**2) - tau / mu_p * (H - y))
     return {"case": "bingham", "dx_mm": dx * 1e3, "mu0_ratio": mu0_ratio, "particles": sim.state.n_fluid,
-            "steps": sim.step_count, "ms_per_step": 1e3 * wall / sim.step_count,
+            "steps": sim.step_count, "ms_per_step": 1e3 * wall / (sim.step_count - n0),
             "l2_rel_err": float(math.sqrt(np.mean((u - ue) ** 2) / np.mean(ue**2))),
             "mean_visc_iterations": None if sim.last is None else sim.last.visc_iter}
 

@@ -38,7 +38,11 @@ def _fmt_eta(seconds):
     return f"{m}:{s:02d}"
 
 
-def run(cfg, out_root: str | None = None, log=print) -> RunResult:
+def _say(*args):
+    print(*args, flush=True)
+
+
+def run(cfg, out_root: str | None = None, log=_say) -> RunResult:
     t_wall0 = time.perf_counter()
     scene = scenes.build(cfg)
     sim = ISPH(cfg, scene)
@@ -96,6 +100,8 @@ def run(cfg, out_root: str | None = None, log=print) -> RunResult:
                 row = mets.sample(snap, info)
                 rows.append(row)
                 next_sample = sim.t + sample_dt
+                if len(rows) % 200 == 0:  # a long run's time series is readable while it runs
+                    io.write_csv(run_dir / "timeseries.csv", rows, mets.columns)
                 f = mets.front(snap["x"])
                 if f is not None:
                     fronts.append((sim.t, f))

@@ -97,6 +97,7 @@ def test_hydrostatic_tank_after_one_second():
         assert x[:, 0].min() > 0 and x[:, 0].max() < W and x[:, 1].min() > 0, "a particle crossed a wall"
 
     snap = _run(sim, 1.0, inside)
+    assert sim.wall_corrections == 0  # the mirror walls alone kept every particle in
     x, p, u = snap["x"], snap["p"], snap["u"]
     speed = np.linalg.norm(u, axis=1).max()
     assert speed < 1e-3 * math.sqrt(9.81 * H), speed
@@ -135,6 +136,7 @@ def test_bingham_plates_steady_profile():
         assert s.last.dt > 1e4 * bound
 
     snap = _run(sim, 1.0, inside)
+    assert sim.wall_corrections == 0
     y, u = snap["x"][:, 1], snap["u"][:, 0]
     ue = _bingham_profile(y, H, rho, G, mu_p, tau_y)
     l2 = math.sqrt(np.mean((u - ue) ** 2) / np.mean(ue**2))

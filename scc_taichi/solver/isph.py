@@ -169,14 +169,18 @@ class ISPH:
             self.state.u[i] += dt * self.acc[i]
 
     @ti.kernel
-    def _assemble_viscous(self, dt: float, shift: float):
+    def _assemble_viscous(self, dt: float, shift: float, harmonic: ti.i32):
         """w_ik = -dt m (mu_i + mu_k) F_ik / rho^2 ; b_i = u*_i + sum_k w_ik (constant part of u_k) ; x = u*."""
         c = -dt * self.mass / (self.rho * self.rho)
         for i in range(self.state.n_fluid):
             b = self.state.u[i]
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
-                w = c * (self.state.mu[i] + self.state.mu[j]) * self.nbrs.F[i, k]
+                mi, mj = self.state.mu[i], self.state.mu[j]
+                mu_sum = mi + mj
+                if harmonic:
+                    mu_sum = 4.0 * mi * mj / (mi + mj)  # twice the harmonic mean
+                w = c * mu_sum * self.nbrs.F[i, k]
                 self.cg_u.w[i, k] = w
                 if j >= self.state.n_fluid:
                     gs = shift * self.state.gn[j]
@@ -344,7 +348,7 @@ class ISPH:
         self.bnd.images_copy_scalars()
         visc_it, visc_res = 0, 0.0
         if implicit:
-            self._assemble_viscous(dt, shift)
+            self._assemble_viscous(dt, shift, 1 if num.viscosity_mean == "harmonic" else 0)
             visc_it, visc_res = self.cg_u.solve(1.0, True, num.preconditioner, num.ssor_omega,
                                                 num.visc_tol, num.visc_max_iter)
             self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
@@ -415,7 +419,7 @@ class ISPH:
         cand = [num.dt_max, dt * num.dt_growth]
         if u > 0:
             cand.append(num.cfl * h / u)
-        a = max(max_a, float(np.linalg.norm(self.g)))
+        a = max_a if num.force_bound == "net" else max(max_a, float(np.linalg.norm(self.g)))
         if a > 0:
             cand.append(num.force_factor * math.sqrt(h / a))
         if num.viscous == "explicit" and max_mu > 0:
