@@ -1,0 +1,67 @@
+"""Mirror images: positions across inclined and moving walls, corners, velocity and pressure rules."""
+import math
+
+import numpy as np
+import pytest
+
+from scc_taichi.boundary import Boundary, Wall, image_capacity
+from scc_taichi.state import ParticleState
+
+
+def _images(x, walls, rule, t=0.0, g=(0.0, -9.81), rho=1000.0, R=0.01):
+    st = ParticleState(len(x), 64)
+    st.load(np.asarray(x, np.float32), u=np.tile([[0.3, -0.2]], (len(x), 1)).astype(np.float32))
+    b = Boundary(st, walls, R, rule, rho, g)
+    b.set_time(t)
+    assert b.build() == 0
+    b.images_velocity(0.0)
+    n = st.n_img[None]
+    sl = slice(st.n_fluid, st.n_fluid + n)
+    return {k: getattr(st, k).to_numpy()[sl] for k in ("x", "u", "src", "cp", "A")}
+
+
+def test_inclined_wall_mirror_and_rules():
+    ang = math.radians(30)
+    a, b = (0.0, 0.0), (math.cos(ang), math.sin(ang))
+    n = np.array([-math.sin(ang), math.cos(ang)])  # left normal of a->b
+    xf = 0.5 * np.array(b) + 0.004 * n
+    for rule in ("paper", "no_slip", "free_slip"):
+        im = _images([xf], [Wall(a, b)], rule)
+        assert len(im["x"]) == 1
+        np.testing.assert_allclose(im["x"][0], xf - 2 * 0.004 * n, atol=1e-6)
+        assert im["src"][0] == 0
+        # hydrostatic rule: p_m = p_f + rho g . (r_m - r_f)
+        assert im["cp"][0] == pytest.approx(1000 * np.dot([0, -9.81], im["x"][0] - xf), rel=1e-4)
+        u = np.array([0.3, -0.2])
+        expect = {"paper": np.zeros(2), "no_slip": -u, "free_slip": u - 2 * np.dot(u, n) * n}[rule]
+        np.testing.assert_allclose(im["u"][0], expect, atol=1e-6)
+
+
+def test_moving_wall_lends_its_velocity():
+    w = Wall((0.0, 0.0), (1.0, 0.0), velocity=(0.2, 0.1), t_start=0.1)
+    xf = [[0.5, 0.003]]
+    im = _images(xf, [w], "paper", t=0.5)
+    # the wall has moved up by 0.1 * 0.4 m: the particle is now on its other side, 0.037 m away: no image
+    assert len(im["x"]) == 0
+    im = _images([[0.5, 0.043]], [w], "paper", t=0.5)
+    np.testing.assert_allclose(im["x"][0], [0.5, 2 * 0.04 - 0.043], atol=1e-6)
+    np.testing.assert_allclose(im["u"][0], [0.0, 0.1], atol=1e-6)       # paper: the normal part only
+    im = _images([[0.5, 0.043]], [w], "no_slip", t=0.5)
+    np.testing.assert_allclose(im["u"][0], [0.4 - 0.3, 0.2 + 0.2], atol=1e-6)  # 2 u_w - u_f
+
+
+def test_corner_gets_three_images_and_far_particles_none():
+    walls = [Wall((0.0, 0.0), (1.0, 0.0)), Wall((0.0, 0.0), (0.0, 1.0))]
+    im = _images([[0.003, 0.004]], walls, "no_slip")
+    got = sorted(map(tuple, np.round(im["x"], 6)))
+    assert got == sorted([(0.003, -0.004), (-0.003, 0.004), (-0.003, -0.004)])
+    corner = np.argmin(np.abs(im["x"][:, 0] + 0.003) + np.abs(im["x"][:, 1] + 0.004))
+    np.testing.assert_allclose(im["A"][corner], -np.eye(2), atol=1e-6)
+    assert len(_images([[0.5, 0.5]], walls, "no_slip")["x"]) == 0
+
+
+def test_capacity_estimate_covers_a_full_strip():
+    walls = [Wall((0.0, 0.0), (0.1, 0.0))]
+    cap = image_capacity(walls, 0.01, 0.002, 1.0)
+    # a filled strip of height R above the wall needs (0.1/dx) * (R/dx) images
+    assert cap >= (0.1 / 0.002) * (0.01 / 0.002)
