@@ -158,6 +158,7 @@ class Boundary:
         self.st.n_img[None] = 0
         self.st.overflow[None] = 0
         self.n_near_over[None] = 0
+        ti.loop_config(serialize=True)  # fixed order: runs are reproducible
         for i in range(self.st.n_fluid):
             x = self.st.x[i]
             cnt = 0
@@ -202,6 +203,7 @@ class Boundary:
     def _ghosts(self):
         L = self.px1 - self.px0
         n_src = self.st.n_fluid + self.st.n_mirror[None]
+        ti.loop_config(serialize=True)  # fixed order: runs are reproducible
         for j in range(n_src):
             x = self.st.x[j]
             shift = 0.0

@@ -58,6 +58,7 @@ class NeighbourSearch:
         self.outside[None] = 0
         for c in range(self.n_cells):
             self.cell_count[c] = 0
+        ti.loop_config(serialize=True)  # fixed order: runs are reproducible
         for i in range(n):
             cx, cy = self.cell_xy(self.st.x[i])
             if cx < 0 or cy < 0 or cx >= self.nx or cy >= self.ny:

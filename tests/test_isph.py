@@ -162,3 +162,20 @@ def test_explicit_viscosity_respects_its_bound():
         assert info.dt <= 0.125 * 2380 * h0**2 / 20.0 * (1 + 1e-6)
         assert mu_max == pytest.approx(20.0, rel=1e-5)
     assert np.isfinite(sim.snapshot()["u"]).all()
+
+
+def test_runs_are_reproducible():
+    """Same config, same result to the bit: image generation, binning and the CG's reductions
+    run in a fixed order (a chaotic flow would otherwise amplify summation-order noise)."""
+    from scc_taichi import config
+    from conftest import ROOT
+
+    cfg = config.load(ROOT / "configs" / "slump_coarse.json")
+    snaps = []
+    for _ in range(2):
+        sim = _sim(cfg)
+        for _ in range(60):
+            sim.step()
+        snaps.append(sim.snapshot())
+    np.testing.assert_array_equal(snaps[0]["x"], snaps[1]["x"])
+    np.testing.assert_array_equal(snaps[0]["p"], snaps[1]["p"])

@@ -118,6 +118,7 @@ class CG:
                tol: float, max_iter: ti.i32) -> ti.i32:
         # r = b - A x, masked rows zero
         bb = 0.0
+        ti.loop_config(serialize=True)  # fixed order: runs are reproducible
         for i in range(self.n):
             if self.fixed[i]:
                 self.x[i] = ti.zero(self.x[i])
@@ -129,6 +130,7 @@ class CG:
         bnorm = ti.sqrt(bb)
         it = 0
         rr = 0.0
+        ti.loop_config(serialize=True)  # fixed order: runs are reproducible
         for i in range(self.n):
             rr += self.r[i].norm_sqr()
         res = 0.0

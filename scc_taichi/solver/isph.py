@@ -223,6 +223,7 @@ class ISPH:
     def _project_mean(self):
         """Closed domain (no Dirichlet row): remove the mean of b so that A x = b is consistent."""
         s = 0.0
+        ti.loop_config(serialize=True)  # fixed order: runs are reproducible
         for i in range(self.state.n_fluid):
             s += self.cg_p.b[i][0]
         m = s / self.state.n_fluid
