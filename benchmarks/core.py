@@ -10,6 +10,16 @@ import numpy as np
 from ._common import machine, table, write
 
 
+def _timed(sim, t_end):
+    """Run to t_end after one (compiling) step; returns (wall seconds, timed steps)."""
+    sim.step()
+    t0 = time.perf_counter()
+    n0 = sim.step_count
+    while sim.t < t_end:
+        sim.step()
+    return time.perf_counter() - t0, sim.step_count - n0
+
+
 def hydrostatic(dx, t_end=1.0):
     from scc_taichi import config, scenes
     from scc_taichi.solver import ISPH
@@ -18,18 +28,12 @@ def hydrostatic(dx, t_end=1.0):
                             "material": {"density": 1000, "plastic_viscosity": 1e-3, "yield_stress": 0},
                             "numerics": {"dx": dx}})
     sim = ISPH(cfg, scenes.build(cfg))
-    sim.step()  # compile
-    t0 = time.perf_counter()
-    n0 = sim.step_count
-    while sim.t < t_end:
-        sim.step()
-    wall = time.perf_counter() - t0
+    wall, steps = _timed(sim, t_end)
     s = sim.snapshot()
     x, p = s["x"], s["p"]
     ys = x[s["fs"].astype(bool), 1].mean()
     below = x[:, 1] < ys - 1.5 * dx
     ex = 1000 * 9.81 * (ys - x[below, 1])
-    steps = sim.step_count - n0
     return {"case": "hydrostatic", "dx_mm": dx * 1e3, "particles": sim.state.n_fluid, "steps": steps,
             "ms_per_step": 1e3 * wall / steps, "us_per_particle_step": 1e6 * wall / steps / sim.state.n_fluid,
             "p_max_rel_err": float((np.abs(p[below] - ex) / ex).max()),
@@ -49,19 +53,14 @@ def bingham(dx, mu0_ratio, t_end=1.0):
                                          "mu0_ratio": mu0_ratio},
                             "numerics": {"dx": dx, "wall_velocity": "no_slip"}})
     sim = ISPH(cfg, scenes.build(cfg))
-    sim.step()  # compile
-    t0 = time.perf_counter()
-    n0 = sim.step_count
-    while sim.t < t_end:
-        sim.step()
-    wall = time.perf_counter() - t0
+    wall, steps = _timed(sim, t_end)
     s = sim.snapshot()
     y, u = np.abs(s["x"][:, 1]), s["u"][:, 0]
     y0 = tau / (rho * G)
     ue = np.where(y < y0, rho * G / (2 * mu_p) * (H**2 - y0**2) - tau / mu_p * (H - y0),
                   rho * G / (2 * mu_p) * (H**2 - y**2) - tau / mu_p * (H - y))
     return {"case": "bingham", "dx_mm": dx * 1e3, "mu0_ratio": mu0_ratio, "particles": sim.state.n_fluid,
-            "steps": sim.step_count, "ms_per_step": 1e3 * wall / (sim.step_count - n0),
+            "steps": sim.step_count, "ms_per_step": 1e3 * wall / steps,
             "l2_rel_err": float(math.sqrt(np.mean((u - ue) ** 2) / np.mean(ue**2))),
             "mean_visc_iterations": None if sim.last is None else sim.last.visc_iter}
 

@@ -367,5 +367,6 @@ def describe() -> str:
     rows = ["| key | default | allowed | meaning |", "|---|---|---|---|"]
     for sec, params in list(SECTIONS.items()) + [(f"scene ({k})", v) for k, v in SCENE_PARAMS.items()]:
         for p in params:
-            rows.append(f"| {sec}.{p.key} | {json.dumps(p.default)} | {_fmt_range(p)} | {p.doc} |")
+            doc = p.doc.replace("|", "\\|")
+            rows.append(f"| {sec}.{p.key} | {json.dumps(p.default)} | {_fmt_range(p)} | {doc} |")
     return "\n".join(rows)
