@@ -14,7 +14,9 @@ normal motion, so a lifted cone or gate does not drag the concrete with it) or
 body-force increment dt (g.n) n, which the hydrostatic pressure rule balances. Near a corner (two walls within R) the particle also gets
 the image reflected across both walls. (At a corner that is not square these double images do
 not pair up exactly, so the PPE matrix is there slightly unsymmetric; the CG copes, see
-``ISPH._check_cg``.) A periodic direction x in [x0, x1) is closed with ghosts:
+``ISPH._check_cg``.) A circular bar (centre c, radius a) mirrors a particle at distance d
+outside its surface to the point d inside it on the same ray, with the same rules and n the
+radial direction. A periodic direction x in [x0, x1) is closed with ghosts:
 copies, shifted by the period, of the fluid and mirror particles within R of either end.
 """
 
@@ -69,10 +71,24 @@ def image_capacity(walls, radius: float, dx: float, factor: float, ghost_height:
     return int(factor * (strip + corners + ghosts) / dx**2) + 64
 
 
+@dataclass
+class Circle:
+    """A fixed circular obstacle (a bar across the section) of centre c and radius a [m]."""
+
+    centre: tuple
+    radius: float
+    name: str = "bar"
+    rule: str = ""  # free_slip, paper or no_slip ("" = numerics.wall_velocity)
+
+    @property
+    def length(self) -> float:  # perimeter, for the image-capacity estimate
+        return 2.0 * np.pi * self.radius
+
+
 @ti.data_oriented
 class Boundary:
     def __init__(self, state, walls: list[Wall], radius: float, default_rule: str, density: float,
-                 gravity, periodic_x=None):
+                 gravity, periodic_x=None, circles=()):
         self.st = state
         self.walls = list(walls)
         self.nw = max(1, len(self.walls))
@@ -87,6 +103,20 @@ class Boundary:
         self.active = ti.field(ti.i32, shape=self.nw)
         self.wrule = ti.field(ti.i32, shape=self.nw)
         self.wrule.from_numpy(np.array([RULES[w.rule or default_rule] for w in self.walls] + [0] * (self.nw - len(self.walls)), np.int32))
+        self.circles = list(circles)
+        self.nc = max(1, len(self.circles))
+        self.cc = ti.Vector.field(2, float, shape=self.nc)
+        self.ca = ti.field(float, shape=self.nc)
+        self.crule = ti.field(ti.i32, shape=self.nc)
+        cc = np.zeros((self.nc, 2), np_real())
+        ca = np.zeros(self.nc, np_real())
+        cr = np.zeros(self.nc, np.int32)
+        for k, c in enumerate(self.circles):
+            cc[k], ca[k], cr[k] = c.centre, c.radius, RULES[c.rule or default_rule]
+        self.cc.from_numpy(cc)
+        self.ca.from_numpy(ca)
+        self.crule.from_numpy(cr)
+        self.n_circles = len(self.circles)
         self.near = ti.field(ti.i32, shape=(state.n_fluid, MAX_NEAR_WALLS))
         self.n_near_over = ti.field(ti.i32, shape=())
         self.set_time(0.0)
@@ -197,6 +227,20 @@ class Boundary:
                         beta = 0.5 * (b1 + b2)
                     gn = self.g_normal(w1) + self.g_normal(w2)
                     self.add_image(self.reflect(self.reflect(x, w1), w2), i, A, beta, gn)
+            for c in range(self.n_circles):
+                # a bar: the image lies on the same ray, as far inside the surface as x is outside
+                rc = x - self.cc[c]
+                dist = rc.norm()
+                d = dist - self.ca[c]
+                if 0.0 < d < self.R and dist > 0.0:
+                    n = rc / dist
+                    I = ti.Matrix.identity(float, 2)
+                    A = I - 2.0 * n.outer_product(n)
+                    if self.crule[c] == 1:
+                        A = ti.Matrix.zero(float, 2, 2)
+                    elif self.crule[c] == 2:
+                        A = -I
+                    self.add_image(x - 2.0 * d * n, i, A, ti.Vector([0.0, 0.0]), self.g.dot(n) * n)
         self.st.n_mirror[None] = ti.min(self.st.n_img[None], self.st.image_capacity)
 
     @ti.kernel
@@ -246,6 +290,17 @@ class Boundary:
                         u = self.st.u[i]
                         self.st.u[i] = u - (u - v).dot(n) * n
                         n_fixed += 1
+            for c in range(self.n_circles):
+                rc = self.st.x[i] - self.cc[c]
+                dist = rc.norm()
+                if dist < self.ca[c]:
+                    n = rc / ti.max(dist, 1e-12)
+                    self.st.x[i] = self.cc[c] + (2.0 * self.ca[c] - dist) * n
+                    u = self.st.u[i]
+                    un = u.dot(n)
+                    if un < 0.0:
+                        self.st.u[i] = u - un * n
+                    n_fixed += 1
         return n_fixed
 
     @ti.kernel

@@ -65,3 +65,46 @@ def test_capacity_estimate_covers_a_full_strip():
     cap = image_capacity(walls, 0.01, 0.002, 1.0)
     # a filled strip of height R above the wall needs (0.1/dx) * (R/dx) images
     assert cap >= (0.1 / 0.002) * (0.01 / 0.002)
+
+
+def _circle_images(x, circle, rule):
+    from scc_taichi.boundary import Circle  # noqa: F401
+
+    st = ParticleState(len(x), 64)
+    st.load(np.asarray(x, np.float32), u=np.tile([[0.3, -0.2]], (len(x), 1)).astype(np.float32))
+    b = Boundary(st, [], 0.01, rule, 1000.0, (0.0, -9.81), circles=[circle])
+    assert b.build() == 0
+    b.images_velocity(0.0)
+    sl = slice(st.n_fluid, st.n_fluid + st.n_img[None])
+    return {k: getattr(st, k).to_numpy()[sl] for k in ("x", "u", "src", "cp")}, b, st
+
+
+def test_bar_mirror_is_radial():
+    from scc_taichi.boundary import Circle
+
+    c = Circle((0.2, 0.05), 0.006)
+    n = np.array([0.6, 0.8])
+    xf = np.array(c.centre) + (0.006 + 0.003) * n
+    for rule in ("paper", "no_slip", "free_slip"):
+        im, _, _ = _circle_images([xf], c, rule)
+        assert len(im["x"]) == 1
+        np.testing.assert_allclose(im["x"][0], np.array(c.centre) + (0.006 - 0.003) * n, atol=1e-6)
+        u = np.array([0.3, -0.2])
+        expect = {"paper": np.zeros(2), "no_slip": -u, "free_slip": u - 2 * np.dot(u, n) * n}[rule]
+        np.testing.assert_allclose(im["u"][0], expect, atol=1e-6)
+    far = np.array(c.centre) + 0.02 * n
+    assert len(_circle_images([far], c, "paper")[0]["x"]) == 0
+
+
+def test_particle_inside_a_bar_is_put_back_outside():
+    from scc_taichi.boundary import Circle
+
+    c = Circle((0.0, 0.0), 0.006)
+    _, b, st = _circle_images([[0.004, 0.0]], c, "paper")
+    x = st.x.to_numpy()
+    st.x_old.from_numpy(x[: st.n_fluid])
+    st.u.from_numpy(np.tile([[-0.5, 0.1]], (st.n_total, 1)).astype(np.float32))
+    assert b.keep_out(0.0, 0.001) == 1
+    xn = st.x.to_numpy()[0]
+    assert np.linalg.norm(xn) == pytest.approx(0.008, abs=1e-6)
+    assert st.u.to_numpy()[0][0] >= 0.0  # the inward normal velocity is removed

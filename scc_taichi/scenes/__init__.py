@@ -24,6 +24,7 @@ class Scene:
     pressure: np.ndarray | None = None     # (N,) initial pressure (warm start) [Pa]
     periodic_x: tuple | None = None        # (x0, x1) periodic interval [m]
     gravity: tuple | None = None           # overrides the config's gravity (e.g. a driving force)
+    circles: list = field(default_factory=list)  # list[Circle]: bars across the section
     info: dict = field(default_factory=dict)
 
 

@@ -76,7 +76,8 @@ class ISPH:
         if n_f == 0:
             raise SolverError("the scene holds no fluid particle")
         ghost_h = (scene.domain[3] - scene.domain[2]) if scene.periodic_x is not None else 0.0
-        cap = image_capacity(scene.walls, self.R, self.dx, num.image_capacity_factor, ghost_h)
+        cap = image_capacity(list(scene.walls) + list(scene.circles), self.R, self.dx, num.image_capacity_factor,
+                             ghost_h)
         self.state = st = ParticleState(n_f, cap)
         width = int(math.ceil(num.neighbour_capacity_factor * math.pi * (self.R / self.dx) ** 2)) + 8
         xmin, xmax, ymin, ymax = scene.domain
@@ -84,7 +85,7 @@ class ISPH:
         self.bounds = (xmin - m, xmax + m, ymin - m, ymax + m)
         self.nbrs = NeighbourSearch(st, self.table, self.bounds, width, self.n_min, num.dynamic_h, self.V)
         self.bnd = Boundary(st, scene.walls, self.R, num.wall_velocity, self.rho, self.g,
-                            scene.periodic_x)
+                            scene.periodic_x, scene.circles)
         self.cg_p = CG(st, self.nbrs, 1)
         self.cg_u = CG(st, self.nbrs, 2) if num.viscous == "implicit" else None
         self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
@@ -377,7 +378,7 @@ class ISPH:
             self.bnd.images_velocity(0.0)
             self._shift(dt, num.shifting_coefficient, num.shifting_max * self.dx,
                         min(1.95, num.free_surface_div_r + 0.3), float(self.max_u[None]))
-        if self.scene.walls:
+        if self.scene.walls or self.scene.circles:
             self.bnd.set_time(self.t + dt)
             self.wall_corrections += self.bnd.keep_out(self.t, self.t + dt)
         if self.scene.periodic_x is not None:
