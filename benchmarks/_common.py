@@ -1,5 +1,4 @@
 """Shared bits of the benchmark scripts: machine description, result files, tables."""
-import json
 import os
 import platform
 import sys

@@ -1,6 +1,5 @@
 """Neighbour search against brute force, with smoothing lengths that differ between particles."""
 import numpy as np
-import pytest
 
 from scc_taichi import kernels as K
 from scc_taichi.neighbors import NeighbourSearch

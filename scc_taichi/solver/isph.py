@@ -264,7 +264,7 @@ class ISPH:
             self.state.u[i] -= dt * self.acc[i]
 
     @ti.kernel
-    def _move(self, dt: float, trapezoid: ti.i32, dt_prev: float):
+    def _move(self, dt: float, trapezoid: ti.i32):
         self.max_u[None] = 0.0
         self.max_a[None] = 0.0
         self.max_mu[None] = 0.0
@@ -373,7 +373,7 @@ class ISPH:
         self._pressure_accel(1.0 if incremental else 0.0, corrected)
         self._correct(dt)
         # --- 4. positions -----------------------------------------------------------------------------
-        self._move(dt, 1 if num.position_update == "trapezoid" else 0, dt)
+        self._move(dt, 1 if num.position_update == "trapezoid" else 0)
         if num.shifting == "fickian":
             self.bnd.images_velocity(0.0)
             self._shift(dt, num.shifting_coefficient, num.shifting_max * self.dx,
