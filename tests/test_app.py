@@ -102,3 +102,12 @@ def test_missing_and_malformed_config(tmp_path):
     bad.write_text("{\"scene\": {\"type\": \"slump\",}")
     r = _main(["--config", str(bad)])
     assert r.returncode == 2 and "not valid JSON" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_gpu_request_starts_and_reports_without_cuda(tmp_path):
+    r = _main(["--config", "configs/tank.json", "--arch", "gpu", "--out", str(tmp_path), "--set", "run.t_end=0.01",
+               "--set", "run.render=false", "--set", "run.progress_interval=0"])
+    assert r.returncode == 0, r.stderr[-2000:]
+    if not os.path.exists("/dev/nvidia0"):  # no NVIDIA device: the run says so and goes on on the CPU
+        assert "no CUDA GPU is available here; running on the CPU" in r.stdout
+    assert (next(tmp_path.iterdir()) / "summary.json").exists()
