@@ -147,20 +147,29 @@ class Boundary:
         return x - 2.0 * (x - self.wa[w]).dot(n) * n
 
     @ti.func
+    def rule_matrix(self, r, n):
+        """A of u_m = A u_f + beta for rule r and unit normal n: free slip (0) I - 2 n n^T,
+        paper (1) 0, no slip (2) -I."""
+        I = ti.Matrix.identity(float, 2)
+        A = I - 2.0 * n.outer_product(n)
+        if r == 1:
+            A = ti.Matrix.zero(float, 2, 2)
+        elif r == 2:
+            A = -I
+        return A
+
+    @ti.func
     def rule(self, w):
         """(A, beta) of the mirror velocity u_m = A u_f + beta for wall w:
         free slip (0): reflect u_f, normal part from the wall;  paper (1): (u_w . n) n;
         no slip (2): 2 u_w - u_f."""
         n = self.normal(w)
         un = self.wv[w].dot(n) * n
-        I = ti.Matrix.identity(float, 2)
-        A = I - 2.0 * n.outer_product(n)
+        A = self.rule_matrix(self.wrule[w], n)
         beta = 2.0 * un
         if self.wrule[w] == 1:
-            A = ti.Matrix.zero(float, 2, 2)
             beta = un
         elif self.wrule[w] == 2:
-            A = -I
             beta = 2.0 * self.wv[w]
         return A, beta
 
@@ -234,12 +243,7 @@ class Boundary:
                 d = dist - self.ca[c]
                 if 0.0 < d < self.R and dist > 0.0:
                     n = rc / dist
-                    I = ti.Matrix.identity(float, 2)
-                    A = I - 2.0 * n.outer_product(n)
-                    if self.crule[c] == 1:
-                        A = ti.Matrix.zero(float, 2, 2)
-                    elif self.crule[c] == 2:
-                        A = -I
+                    A = self.rule_matrix(self.crule[c], n)
                     self.add_image(x - 2.0 * d * n, i, A, ti.Vector([0.0, 0.0]), self.g.dot(n) * n)
         self.st.n_mirror[None] = ti.min(self.st.n_img[None], self.st.image_capacity)
 

@@ -91,11 +91,13 @@ class SlumpMetrics(Metrics):
         lift = s.lift_speed * max(0.0, t - s.hold_time)
         return s.gap + lift > float(snap["x"][:, 1].max()) + self.sim.R
 
-    def summary(self, rows, snap):
+    def analytic_spread(self) -> float:
         m = self.cfg.material
-        g = abs(self.cfg.gravity[1])
+        return slump_analytic_spread(m.density, abs(self.cfg.gravity[1]), self.scene.info["area"], m.yield_stress)
+
+    def summary(self, rows, snap):
         area = self.scene.info["area"]
-        analytic = slump_analytic_spread(m.density, g, area, m.yield_stress)
+        analytic = self.analytic_spread()
         final = rows[-1]["spread"] if rows else float("nan")
         t500 = next((r["time"] for r in rows if r["spread"] >= 0.5), None)
         return {"final_spread_m": final, "T500_s": t500, "analytic_spread_2d_m": analytic,
@@ -104,7 +106,7 @@ class SlumpMetrics(Metrics):
 
     def plots(self, rows, run_dir):
         return [_line_plot(run_dir / "spread_vs_time.png", rows, "spread", "spread [m]",
-                           ref=self.summary(rows, {"x": np.zeros((1, 2))})["analytic_spread_2d_m"],
+                           ref=self.analytic_spread(),
                            ref_label="2D analytic final spread")]
 
 
