@@ -12,11 +12,13 @@ normal motion, so a lifted cone or gate does not drag the concrete with it) or
 ``u_m = 2 u_wall - u_f`` (no slip), and pressure
 ``p_m = p_f + rho g . (r_m - r_f)``. Within a step the image also carries the wall-normal
 body-force increment dt (g.n) n, which the hydrostatic pressure rule balances. Near a corner (two walls within R) the particle also gets
-the image reflected across both walls. (At a corner that is not square these double images do
+the image reflected across both walls. Of two walls on the same line (a lifted gate sliding past
+the fixed wall above it) only the first in the scene's list mirrors a particle. (At a corner that is not square these double images do
 not pair up exactly, so the PPE matrix is there slightly unsymmetric; the CG copes, see
-``ISPH._check_cg``.) A circular bar (centre c, radius a) mirrors a particle at distance d
+``ISPH._check_cg``.) A circular bar (centre c, radius a) mirrors a particle at distance d < a
 outside its surface to the point d inside it on the same ray, with the same rules and n the
-radial direction. A periodic direction x in [x0, x1) is closed with ghosts:
+radial direction, and the volume (a - d)/(a + d) of the fluid particle's (the reflection
+r -> 2a - r squeezes arcs by that factor, so the images fill the bar at the fluid's density). A periodic direction x in [x0, x1) is closed with ghosts:
 copies, shifted by the period, of the fluid and mirror particles within R of either end.
 """
 
@@ -179,7 +181,7 @@ class Boundary:
         return self.g.dot(n) * n
 
     @ti.func
-    def add_image(self, x_img, src, A, beta, gn):
+    def add_image(self, x_img, src, A, beta, gn, vol):
         k = ti.atomic_add(self.st.n_img[None], 1)
         if k < self.st.image_capacity:
             s = self.st.n_fluid + k
@@ -189,6 +191,7 @@ class Boundary:
             self.st.beta[s] = beta
             self.st.cp[s] = self.rho * self.g.dot(x_img - self.st.x[src])
             self.st.gn[s] = gn
+            self.st.vol[s] = vol
         else:
             ti.atomic_add(self.st.overflow[None], 1)
 
@@ -208,7 +211,16 @@ class Boundary:
                     s = (x - a).dot(ab) / ab.norm_sqr()
                     n = ti.Vector([-ab[1], ab[0]]).normalized()
                     d = (x - a).dot(n)
+                    dup = 0
                     if 0.0 <= s <= 1.0 and ti.abs(d) < self.R:
+                        # a wall on the same line as one already taken (a lifted gate sliding
+                        # past the fixed wall above it) adds no image: its mirror would coincide
+                        for q in range(ti.min(cnt, MAX_NEAR_WALLS)):
+                            wq = self.near[i, q]
+                            nq = self.normal(wq)
+                            if ti.abs(nq.dot(n)) > 1.0 - 1e-6 and ti.abs((a - self.wa[wq]).dot(nq)) < 1e-6 * self.R:
+                                dup = 1
+                    if 0.0 <= s <= 1.0 and ti.abs(d) < self.R and not dup:
                         if cnt < MAX_NEAR_WALLS:
                             self.near[i, cnt] = w
                         else:
@@ -218,7 +230,7 @@ class Boundary:
             for q in range(cnt):
                 w = self.near[i, q]
                 A, beta = self.rule(w)
-                self.add_image(self.reflect(x, w), i, A, beta, self.g_normal(w))
+                self.add_image(self.reflect(x, w), i, A, beta, self.g_normal(w), 1.0)
             for q1 in range(cnt):
                 for q2 in range(q1 + 1, cnt):
                     w1, w2 = self.near[i, q1], self.near[i, q2]
@@ -235,16 +247,18 @@ class Boundary:
                         A = -ti.Matrix.identity(float, 2)
                         beta = 0.5 * (b1 + b2)
                     gn = self.g_normal(w1) + self.g_normal(w2)
-                    self.add_image(self.reflect(self.reflect(x, w1), w2), i, A, beta, gn)
+                    self.add_image(self.reflect(self.reflect(x, w1), w2), i, A, beta, gn, 1.0)
             for c in range(self.n_circles):
                 # a bar: the image lies on the same ray, as far inside the surface as x is outside
                 rc = x - self.cc[c]
                 dist = rc.norm()
                 d = dist - self.ca[c]
-                if 0.0 < d < self.R and dist > 0.0:
+                if 0.0 < d < ti.min(self.R, self.ca[c]) and dist > 0.0:  # the image stays on its side of the centre
                     n = rc / dist
                     A = self.rule_matrix(self.crule[c], n)
-                    self.add_image(x - 2.0 * d * n, i, A, ti.Vector([0.0, 0.0]), self.g.dot(n) * n)
+                    # the reflection r -> 2a - r squeezes arcs by (a - d)/(a + d): so is the volume
+                    self.add_image(x - 2.0 * d * n, i, A, ti.Vector([0.0, 0.0]), self.g.dot(n) * n,
+                                   (self.ca[c] - d) / (self.ca[c] + d))
         self.st.n_mirror[None] = ti.min(self.st.n_img[None], self.st.image_capacity)
 
     @ti.kernel
@@ -269,6 +283,7 @@ class Boundary:
                     self.st.beta[s] = self.st.beta[j]
                     self.st.cp[s] = self.st.cp[j]
                     self.st.gn[s] = self.st.gn[j]
+                    self.st.vol[s] = self.st.vol[j]
                 else:
                     ti.atomic_add(self.st.overflow[None], 1)
 

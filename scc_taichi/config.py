@@ -38,7 +38,7 @@ def P(key, default, kind, unit, doc, **kw):
     return Param(key, default, kind, unit, doc, **kw)
 
 
-SCENES = ("slump", "dam_break", "tank", "plates")
+SCENES = ("slump", "lbox", "dam_break", "tank", "plates")
 
 # ----------------------------------------------------------------------------------------------
 # The declarations. Units are SI.
@@ -95,6 +95,9 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
           choices=("fickian", "none")),
         P("shifting_coefficient", 2.0, float, "-", "A in D = A h |u| dt of the Fickian shift", lo=0.0, hi=20.0),
         P("shifting_max", 0.1, float, "-", "largest shift per step as a fraction of dx", lo=0.0, hi=1.0),
+        P("negative_pressure", "keep", str, "-",
+          "keep the PPE's pressure, or clamp it at 0 (the mix takes no tension: thin films and fast "
+          "fronts stay stable)", choices=("keep", "clamp")),
         P("ppe_tol", 1e-5, float, "-", "PPE CG relative residual tolerance", lo=1e-12, hi=0.1),
         P("ppe_max_iter", 1000, int, "-", "PPE CG iteration limit", lo=1, hi=100000),
         P("visc_tol", 1e-5, float, "-", "implicit viscous CG relative residual tolerance", lo=1e-12, hi=0.1),
@@ -127,6 +130,8 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("output_dir", "outputs", str, "-", "folder under which each run gets a new folder"),
         P("name", "", str, "-", "run-folder prefix (default: the scene type)"),
         P("progress_interval", 5.0, float, "s", "wall seconds between progress lines (0 = none)", lo=0.0, hi=1e5),
+        P("checkpoint_interval", 1.0, float, "s",
+          "simulated time between checkpoints (0 = only on SIGINT/SIGTERM); see --resume", lo=0.0, hi=1e4),
         P("threads", 0, int, "-", "CPU threads for Taichi (0 = Taichi's default)", lo=0, hi=1024),
     ),
 }
@@ -145,6 +150,28 @@ SCENE_PARAMS: dict[str, tuple[Param, ...]] = {
         P("headroom", 0.05, float, "m", "domain height above the cone top", lo=0.0, hi=100.0),
         P("cone_wall", "free_slip", str, "-", "mirror velocity rule on the cone (the standard wets the cone)",
           choices=("free_slip", "paper", "no_slip")),
+    ),
+    "lbox": (
+        P("hopper_length", 0.1, float, "m", "vertical section, inside length in the flow direction (BS EN 12350-10: 100 mm)",
+          lo=0.01, hi=5.0),
+        P("hopper_height", 0.6, float, "m", "vertical section height (600 mm)", lo=0.05, hi=10.0),
+        P("fill_height", 0.6, float, "m", "concrete level in the vertical section at the start", lo=0.01, hi=10.0),
+        P("trough_length", 0.7, float, "m", "horizontal section length from the gate to the end wall (about 700 mm)",
+          lo=0.05, hi=20.0),
+        P("trough_height", 0.15, float, "m", "horizontal section height = gate opening (150 mm)", lo=0.01, hi=5.0),
+        P("gate_time", 0.1, float, "s", "the gate is held closed for this long", lo=0.0, hi=100.0),
+        P("gate_speed", 0.5, float, "m/s", "gate lift speed", lo=0.001, hi=100.0),
+        P("gate_lift", 0.2, float, "m", "how far the gate is lifted (>= trough_height opens it fully)",
+          lo=0.001, hi=10.0),
+        P("gate_wall", "free_slip", str, "-", "mirror velocity rule on the gate (no slip would drag concrete up)",
+          choices=("free_slip", "paper", "no_slip")),
+        P("hopper_wall", "free_slip", str, "-",
+          "mirror velocity rule on the vertical section's walls (a wetted mould, as the slump cone; no slip leaves films that a 2D section cannot resolve)",
+          choices=("free_slip", "paper", "no_slip")),
+        P("bars", 3, int, "-", "bars behind the gate: 0, 2 (the standard's 2-bar variant) or 3", lo=0, hi=10),
+        P("bar_diameter", 0.012, float, "m", "bar diameter (12 mm)", lo=0.001, hi=0.1),
+        P("bar_offset", 0.025, float, "m", "bar centres downstream of the gate", lo=0.0, hi=1.0),
+        P("headroom", 0.02, float, "m", "domain height above the vertical section", lo=0.0, hi=10.0),
     ),
     "dam_break": (
         P("column_width", 0.1, float, "m", "water column width a", lo=0.005, hi=10.0),
@@ -261,6 +288,11 @@ def _check_value(where: str, p: Param, v):
     return v
 
 
+def _key(k) -> str:
+    """A key as it can be shown on one line (quoted if it is not a plain name)."""
+    return k if isinstance(k, str) and k.isidentifier() else json.dumps(k)
+
+
 def _validate_section(name: str, params: tuple[Param, ...], given: dict) -> dict:
     if not isinstance(given, dict):
         raise ConfigError(f"{name}: must be an object of settings, got {type(given).__name__}")
@@ -268,7 +300,7 @@ def _validate_section(name: str, params: tuple[Param, ...], given: dict) -> dict
     for k in given:
         if k not in known:
             close = [q for q in known if q.startswith(k[:3])] or sorted(known)
-            raise ConfigError(f"{name}.{k}: unknown key; allowed keys: {', '.join(sorted(close))}")
+            raise ConfigError(f"{name}.{_key(k)}: unknown key; allowed keys: {', '.join(sorted(close))}")
     out = {}
     for p in params:
         v = given.get(p.key, p.default)
@@ -316,7 +348,7 @@ def from_dict(raw: Any, source: str = "") -> Config:
         raise ConfigError("config: the top level must be a JSON object")
     for k in raw:
         if k not in TOP_KEYS:
-            raise ConfigError(f"{k}: unknown top-level key; allowed: {', '.join(TOP_KEYS)}")
+            raise ConfigError(f"{_key(k)}: unknown top-level key; allowed: {', '.join(TOP_KEYS)}")
     scene_raw = raw.get("scene")
     if not isinstance(scene_raw, dict) or "type" not in scene_raw:
         raise ConfigError(f"scene.type: missing; allowed: one of {', '.join(SCENES)}")
@@ -339,23 +371,85 @@ def from_dict(raw: Any, source: str = "") -> Config:
     if st == "slump" and scene["top_diameter"] >= scene["base_diameter"]:
         raise ConfigError(f"scene.top_diameter: got {scene['top_diameter']:g}; allowed: below "
                           f"scene.base_diameter ({scene['base_diameter']:g} m)")
+    if st == "lbox":
+        _check_lbox(scene, numerics["dx"])
+    _check_geometry(st, scene, numerics["dx"])
     cfg = Config(st, Section("scene", scene), Section("material", material), Section("numerics", numerics),
                  Section("run", run), tuple(float(c) for c in g), source)
     return cfg
 
 
-def load(path: str | Path, overrides: list[str] | None = None) -> Config:
+def _check_geometry(st: str, s: dict, dx: float):
+    """Walls that can hold the fluid, and a particle size that resolves the narrowest passage."""
+    if st == "slump":
+        if s["gap"] > 0 and dx > s["gap"] / 1.5:
+            raise ConfigError(f"numerics.dx: got {dx:g}; allowed: at most two thirds of the cone's gap above the "
+                              f"floor ({s['gap'] / 1.5:.4g} m; coarser runs blew up squeezing through it)")
+        if s["top_diameter"] < 4 * dx:
+            raise ConfigError(f"numerics.dx: got {dx:g}; allowed: at most a quarter of scene.top_diameter "
+                              f"({s['top_diameter'] / 4:.4g} m)")
+    elif st == "tank" and s["fluid_height"] > s["wall_height"]:
+        raise ConfigError(f"scene.fluid_height: got {s['fluid_height']:g}; allowed: up to scene.wall_height "
+                          f"({s['wall_height']:g} m)")
+    elif st == "dam_break":
+        if s["column_height"] > s["tank_height"]:
+            raise ConfigError(f"scene.column_height: got {s['column_height']:g}; allowed: up to scene.tank_height "
+                              f"({s['tank_height']:g} m)")
+        if s["column_width"] >= s["tank_length"]:
+            raise ConfigError(f"scene.column_width: got {s['column_width']:g}; allowed: below scene.tank_length "
+                              f"({s['tank_length']:g} m)")
+    size = {"slump": "base_diameter", "dam_break": "column_width", "tank": "width", "plates": "gap",
+            "lbox": "hopper_length"}[st]
+    if s[size] < 4 * dx:
+        raise ConfigError(f"numerics.dx: got {dx:g}; allowed: at most a quarter of scene.{size} ({s[size] / 4:.4g} m)")
+
+
+def _check_lbox(s: dict, dx: float):
+    """Geometry an L-box can hold, at a particle size that resolves it."""
+    if s["fill_height"] > s["hopper_height"]:
+        raise ConfigError(f"scene.fill_height: got {s['fill_height']:g}; allowed: up to scene.hopper_height "
+                          f"({s['hopper_height']:g} m)")
+    if s["trough_height"] >= s["hopper_height"]:
+        raise ConfigError(f"scene.trough_height: got {s['trough_height']:g}; allowed: below scene.hopper_height "
+                          f"({s['hopper_height']:g} m)")
+    n, d = s["bars"], s["bar_diameter"]
+    if n:
+        gap = (s["trough_height"] - n * d) / (n + 1)
+        if gap <= 0:
+            raise ConfigError(f"scene.bars: {n} bars of {d * 1e3:g} mm do not fit the {s['trough_height'] * 1e3:g} mm "
+                              f"gate opening; allowed: at most {int(s['trough_height'] / d) - 1}")
+        if gap < 3 * dx:
+            raise ConfigError(f"numerics.dx: got {dx:g}; allowed: at most a third of the {gap * 1e3:.1f} mm clear "
+                              f"gap between the bars ({gap / 3:.4g} m)")
+        if s["bar_offset"] < 0.5 * d + 2 * dx:
+            raise ConfigError(f"scene.bar_offset: got {s['bar_offset']:g}; allowed: at least half a bar plus "
+                              f"2 dx behind the gate ({0.5 * d + 2 * dx:g} m)")
+        if s["bar_offset"] + 0.5 * d + 2 * dx > s["trough_length"]:
+            raise ConfigError(f"scene.bar_offset: got {s['bar_offset']:g}; allowed: bars inside the trough "
+                              f"(below {s['trough_length'] - 0.5 * d - 2 * dx:g} m)")
+    if min(s["hopper_length"], s["trough_height"]) < 5 * dx:
+        raise ConfigError(f"numerics.dx: got {dx:g}; allowed: at most a fifth of the hopper length and the trough "
+                          f"height ({min(s['hopper_length'], s['trough_height']) / 5:.4g} m)")
+
+
+def read_json(path: str | Path, what: str = "--config") -> Any:
     path = Path(path)
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise ConfigError(f"--config: file not found: {path}") from None
+        raise ConfigError(f"{what}: file not found: {path}") from None
     except (IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
-        raise ConfigError(f"--config: cannot read {path}: {e.__class__.__name__}") from None
+        raise ConfigError(f"{what}: cannot read {path}: {e.__class__.__name__}") from None
     try:
-        raw = json.loads(text, parse_constant=lambda c: float("nan"))
+        return json.loads(text, parse_constant=lambda c: float("nan"))
     except json.JSONDecodeError as e:
-        raise ConfigError(f"--config: {path} is not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+        raise ConfigError(f"{what}: {path} is not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    except RecursionError:
+        raise ConfigError(f"{what}: {path} is nested too deeply") from None
+
+
+def load(path: str | Path, overrides: list[str] | None = None) -> Config:
+    raw = read_json(path)
     for o in overrides or []:
         if isinstance(raw, dict):
             apply_override(raw, o)

@@ -110,6 +110,136 @@ class SlumpMetrics(Metrics):
                            ref_label="2D analytic final spread")]
 
 
+def column_top(x: np.ndarray, x0: float, x1: float, dx: float, max_gap: int = 3) -> float:
+    """Height [m] of the free surface over the band x0 <= x < x1: the top of the stack of particles
+    that stands on the floor there (bins of dx in y, gaps of up to ``max_gap`` bins allowed), so
+    that a drop or a splash above the body does not count. 0 where no particle is on the floor."""
+    y = x[(x[:, 0] >= x0) & (x[:, 0] < x1), 1]
+    if y.size == 0:
+        return 0.0
+    k = np.floor(y / dx).astype(np.int64)
+    occ = set(k.tolist())
+    if not any(b in occ for b in range(max_gap + 1)):
+        return 0.0
+    top = next(b for b in range(max_gap + 1) if b in occ)
+    while (n := next((top + g for g in range(1, max_gap + 2) if top + g in occ), None)) is not None:
+        top = n
+    return float(y[k <= top].max() + 0.5 * dx)
+
+
+class LBoxMetrics(Metrics):
+    """The L-box measures (BS EN 12350-10), in the section: H1, the concrete depth left in the
+    vertical section (the mean of the column heights across it); H2, the depth at the end wall
+    (over the last ``3 dx`` of the trough); the passing ratio PL = H2/H1; the front, the distance
+    from the gate to the leading edge of the concrete body on the floor; T200 and T400, when the
+    front reaches 200 and 400 mm; and the apparent yield stress of the resting layer."""
+
+    columns = Metrics.columns[:2] + ["front", "H1", "H2", "PL"] + Metrics.columns[2:]
+
+    def __init__(self, cfg, scene, sim):
+        super().__init__(cfg, scene, sim)
+        self.gate_x, self.x_end = scene.info["gate_x"], scene.info["x_end"]
+
+    def front(self, x):
+        lo, hi = contiguous_extent(x, self.dx, 4.0 * self.dx, centre=0.5 * self.gate_x)
+        return max(0.0, hi - self.gate_x)
+
+    def heights(self, x):
+        d = self.dx
+        n1 = max(1, int(round(self.gate_x / (2 * d))))
+        edges = np.linspace(0.0, self.gate_x, n1 + 1)
+        h1 = float(np.mean([column_top(x, a, b, d) for a, b in zip(edges[:-1], edges[1:])]))
+        h2 = column_top(x, self.x_end - 3 * d, self.x_end + d, d)
+        return h1, h2
+
+    def sample(self, snap, info):
+        row = super().sample(snap, info)
+        h1, h2 = self.heights(snap["x"])
+        row.update(front=self.front(snap["x"]), H1=h1, H2=h2, PL=h2 / h1 if h1 > 0 else 0.0)
+        return row
+
+    def ready_for_rest(self, t, snap):
+        return t >= self.scene.info["gate_open_time"]
+
+    def profile(self, x):
+        """The free surface along the whole box: (station x, column height) every 2 dx."""
+        d = 2 * self.dx
+        edges = np.arange(0.0, self.x_end + 1e-9, d)
+        return [[round(float(0.5 * (a + b)), 6), round(column_top(x, a, b, self.dx), 6)]
+                for a, b in zip(edges[:-1], edges[1:])]
+
+    def summary(self, rows, snap):
+        x = snap["x"]
+        h1, h2 = self.heights(x)
+        trough_length = self.x_end - self.gate_x
+        reach = lambda dist: next((r["time"] for r in rows if r["front"] >= dist), None)  # noqa: E731
+        end_t = reach(trough_length - self.dx)
+        return {"H1_m": h1, "H2_m": h2, "passing_ratio_PL": h2 / h1 if h1 > 0 else 0.0,
+                "apparent_yield_stress_Pa": self.apparent_yield_stress(x),
+                "T200_s": reach(0.2), "T400_s": reach(0.4), "front_final_m": self.front(x),
+                "reached_end": end_t is not None, "reached_end_s": end_t,
+                "bars": self.cfg.scene.bars, "bar_clear_gap_m": self.scene.info["bar_clear_gap"],
+                "fraction_past_gate": float(np.mean(x[:, 0] > self.gate_x)),
+                "final_profile": self.profile(x)}
+
+    def apparent_yield_stress(self, x):
+        """The yield stress that the resting surface in the trough implies: a thin layer of a
+        yield-stress fluid at rest has d(h^2)/dx = -2 tau_y / (rho g), so a straight-line fit of
+        h^2 over the trough (from 100 mm past the gate to 50 mm before the end, where the layer is
+        thicker than 2 dx) gives tau_y. None if the concrete did not cover that stretch. Compare
+        with material.yield_stress: the ratio says how stiff the discrete mix behaves."""
+        prof = np.array(self.profile(x))
+        sel = (prof[:, 0] > self.gate_x + 0.1) & (prof[:, 0] < self.x_end - 0.05) & (prof[:, 1] > 2 * self.dx)
+        if sel.sum() < 5:
+            return None
+        slope = np.polyfit(prof[sel, 0], prof[sel, 1] ** 2, 1)[0]
+        rho_g = self.cfg.material.density * abs(self.cfg.gravity[1])
+        return float(max(0.0, -slope) * rho_g / 2.0)
+
+    def plots(self, rows, run_dir):
+        return [_line_plot(run_dir / "front_vs_time.png", rows, "front", "front from the gate [m]",
+                           ref=self.x_end - self.gate_x, ref_label="end wall"),
+                self._profile_plot(run_dir / "profile.png", rows)]
+
+    def _profile_plot(self, path, rows):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Circle
+        from PIL import Image
+
+        from . import io
+
+        s = self.cfg.scene
+        prof = np.array(self.profile(self.sim.snapshot()["x"]))
+        fig = Figure(figsize=(9, 4), dpi=100)
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot(111)
+        ax.fill_between(prof[:, 0], 0.0, prof[:, 1], color="0.75", step="mid", label="concrete (final)")
+        ax.plot(prof[:, 0], prof[:, 1], color="k", lw=1.2, drawstyle="steps-mid")
+        Lh, Ht = self.gate_x, s.trough_height
+        ax.plot([0, 0, Lh + (s.trough_length), Lh + s.trough_length], [min(s.fill_height + 0.02, s.hopper_height), 0, 0, Ht],
+                color="k", lw=2)
+        ax.plot([Lh, Lh], [Ht, s.hopper_height], color="k", lw=2)
+        for c in self.scene.circles:
+            ax.add_patch(Circle(c.centre, c.radius, color="0.2"))
+        last = rows[-1] if rows else {}
+        ax.set_title(f"final free surface at t = {last.get('time', 0):.2f} s: H1 = {last.get('H1', 0) * 1e3:.0f} mm, "
+                     f"H2 = {last.get('H2', 0) * 1e3:.0f} mm, PL = {last.get('PL', 0):.2f}")
+        ax.set_xlabel("x from the back wall [m]")
+        ax.set_ylabel("height [m]")
+        ax.set_aspect("equal")
+        ax.set_ylim(-0.01, max(0.2, float(prof[:, 1].max()) + 0.02))
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.canvas.draw()
+        img = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy())
+        io.save_png(path, img)
+        return path
+
+
 class DamBreakMetrics(Metrics):
     columns = Metrics.columns[:2] + ["front", "front_over_a", "T_star"] + Metrics.columns[2:]
 
@@ -150,7 +280,7 @@ class PlatesMetrics(Metrics):
 
 
 def for_scene(cfg, scene, sim) -> Metrics:
-    return {"slump": SlumpMetrics, "dam_break": DamBreakMetrics, "tank": TankMetrics,
+    return {"slump": SlumpMetrics, "lbox": LBoxMetrics, "dam_break": DamBreakMetrics, "tank": TankMetrics,
             "plates": PlatesMetrics}[cfg.scene_type](cfg, scene, sim)
 
 

@@ -149,7 +149,7 @@ class NeighbourSearch:
                                     if k < self.width:
                                         r = ti.sqrt(r2)
                                         dw = 0.5 * (self.tab.dwdr(li, r) + self.tab.dwdr(lj, r))
-                                        g = dw / r * rij
+                                        g = self.st.vol[j] * dw / r * rij  # volume-weighted
                                         hm = 0.5 * (hi_ + hj)
                                         self.nbr[i, k] = j
                                         self.gw[i, k] = g

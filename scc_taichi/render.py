@@ -208,6 +208,20 @@ def save_gif(path, frames, fps: float = 10.0):
     io.atomic_write_bytes(path, buf.getvalue())
 
 
+CIRCLE_SEGMENTS = 24
+
+
+def outline(scene, t: float) -> list:
+    """The segments drawn over a frame at time t: the walls where they are then, and each bar as
+    a polygon of CIRCLE_SEGMENTS sides."""
+    segs = [w.endpoints(t) for w in scene.walls]
+    for c in scene.circles:
+        a = np.linspace(0.0, 2 * np.pi, CIRCLE_SEGMENTS + 1)
+        p = np.column_stack([c.centre[0] + c.radius * np.cos(a), c.centre[1] + c.radius * np.sin(a)])
+        segs += [(p[k], p[k + 1]) for k in range(CIRCLE_SEGMENTS)]
+    return segs
+
+
 def field_ranges(cfg, scene) -> dict:
     """Fixed colour ranges for a run, from the scene's scales (so that frames compare)."""
     rho = cfg.material.density

@@ -39,6 +39,7 @@ class ParticleState:
         self.beta = ti.Vector.field(2, float, shape=n)       # velocity rule offset [m/s]
         self.cp = ti.field(float, shape=n)                   # pressure rule offset [Pa]
         self.gn = ti.Vector.field(2, float, shape=n)         # wall-normal part of g [m/s^2] (see boundary)
+        self.vol = ti.field(float, shape=n)                  # volume / dx^2 (1; a bar's images less)
         # fluid only
         self.x_old = ti.Vector.field(2, float, shape=nf)     # r^n
         self.u_old = ti.Vector.field(2, float, shape=nf)     # u^n
@@ -58,6 +59,7 @@ class ParticleState:
             self.beta[i] = ti.Vector([0.0, 0.0])
             self.cp[i] = 0.0
             self.gn[i] = ti.Vector([0.0, 0.0])
+            self.vol[i] = 1.0
             self.pid[i] = i
 
     def load(self, x: np.ndarray, u: np.ndarray | None = None, p: np.ndarray | None = None):

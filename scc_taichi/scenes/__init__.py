@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..boundary import Wall
+from ..boundary import Circle, Wall
 
 
 @dataclass
@@ -76,6 +76,49 @@ def slump(cfg) -> Scene:
                  info={"area": float(0.5 * (2 * rb + 2 * rt) * H), "cone_top": H + s.gap})
 
 
+def lbox_bars(s) -> list:
+    """The bars of an L-box section: ``bars`` circles of ``bar_diameter`` at ``bar_offset``
+    downstream of the gate, spaced evenly over the gate opening (equal clear gaps from the floor,
+    between the bars and up to the top of the opening)."""
+    n, d = s.bars, s.bar_diameter
+    if n == 0:
+        return []
+    gap = (s.trough_height - n * d) / (n + 1)
+    x = s.hopper_length + s.bar_offset
+    return [Circle((x, gap + 0.5 * d + k * (gap + d)), 0.5 * d, name=f"bar_{k + 1}") for k in range(n)]
+
+
+def lbox(cfg) -> Scene:
+    """BS EN 12350-10 L-box, vertical section along the flow: a vertical section (hopper) of
+    ``hopper_length`` x ``hopper_height`` filled to ``fill_height``, a horizontal trough of
+    ``trough_length`` x ``trough_height`` beyond a gate, and bars (circles) just behind the gate.
+    x runs along the flow from the hopper's back wall, y up from the floor; the gate stands at
+    x = hopper_length over the opening, is held for ``gate_time`` and then lifted at
+    ``gate_speed`` by ``gate_lift`` (it slides up along the hopper's front wall)."""
+    s, dx = cfg.scene, cfg.numerics.dx
+    Lh, Hh, Lt, Ht = s.hopper_length, s.hopper_height, s.trough_length, s.trough_height
+    x_end = Lh + Lt
+    fluid = lattice_in(np.array([[0, 0], [Lh, 0], [Lh, s.fill_height], [0, s.fill_height]], float), dx)
+    walls = [
+        Wall((Lh, Ht), (Lh, Hh), name="hopper_front", rule=s.hopper_wall),  # first: where the lifted gate overlaps it, it mirrors
+        Wall((Lh, 0.0), (Lh, Ht), name="gate", velocity=(0.0, s.gate_speed), t_start=s.gate_time,
+             t_stop=s.gate_time + s.gate_lift / s.gate_speed, rule=s.gate_wall),
+        Wall((0.0, 0.0), (x_end, 0.0), name="floor"),
+        Wall((0.0, Hh), (0.0, 0.0), name="back", rule=s.hopper_wall),
+        Wall((x_end, 0.0), (x_end, Ht), name="end"),
+    ]
+    bars = lbox_bars(s)
+    rho, g = cfg.material.density, -cfg.gravity[1]
+    top = Hh + s.headroom
+    pad = 0.02
+    gap = (Ht - s.bars * s.bar_diameter) / (s.bars + 1) if s.bars else None
+    return Scene("lbox", fluid, walls, (0.0, x_end, 0.0, top), (-pad, x_end + pad, -pad, top + pad),
+                 pressure=hydrostatic(fluid, s.fill_height, rho, g), circles=bars,
+                 info={"area": float(Lh * s.fill_height), "gate_x": Lh, "x_end": x_end,
+                       "gate_open_time": s.gate_time + min(s.gate_lift, Ht) / s.gate_speed,
+                       "bar_clear_gap": gap})
+
+
 def dam_break(cfg) -> Scene:
     """Newtonian water column (width a, height 2a) collapsing in a tank: the classic SPH benchmark
     (Martin & Moyce 1952; Koshizuka & Oka 1996)."""
@@ -114,7 +157,7 @@ def plates(cfg) -> Scene:
                  gravity=(s.body_force, 0.0), info={"half_gap": H})
 
 
-SCENES = {"slump": slump, "dam_break": dam_break, "tank": tank, "plates": plates}
+SCENES = {"slump": slump, "lbox": lbox, "dam_break": dam_break, "tank": tank, "plates": plates}
 
 
 def build(cfg) -> Scene:

@@ -232,11 +232,14 @@ class ISPH:
             self.cg_p.b[i][0] -= m
 
     @ti.kernel
-    def _take_pressure(self):
+    def _take_pressure(self, clamp: ti.i32):
         for i in range(self.state.n_fluid + self.state.n_img[None]):
             self.p_old[i] = self.state.p[i]
         for i in range(self.state.n_fluid):
-            self.state.p[i] = self.cg_p.x[i][0]
+            p = self.cg_p.x[i][0]
+            if clamp:
+                p = ti.max(p, 0.0)
+            self.state.p[i] = p
 
     @ti.kernel
     def _pressure_accel(self, inc: float, corrected: ti.i32):
@@ -324,7 +327,8 @@ class ISPH:
                               f"at t = {self.t:.4f} s; raise numerics.image_capacity_factor")
         outside, overflow = self.nbrs.build(num.free_surface_div_r)
         if outside:
-            raise SolverError(f"{outside} particle(s) left the domain {self._fmt_bounds()} at t = {self.t:.4f} s")
+            raise SolverError(f"{outside} particle(s) left the domain {self._fmt_bounds()} at t = {self.t:.4f} s"
+                              f"{self._where_bad()}")
         if overflow:
             raise SolverError(f"{overflow} particle(s) have more than {self.nbrs.width} neighbours at "
                               f"t = {self.t:.4f} s; raise numerics.neighbour_capacity_factor")
@@ -368,7 +372,7 @@ class ISPH:
                                           num.ppe_tol, num.ppe_max_iter)
         self._check_cg("pressure", ppe_it, ppe_res, num.ppe_tol, num.ppe_max_iter)
         t4 = time.perf_counter()
-        self._take_pressure()
+        self._take_pressure(1 if num.negative_pressure == "clamp" else 0)
         self.bnd.images_pressure()
         self._pressure_accel(1.0 if incremental else 0.0, corrected)
         self._correct(dt)
@@ -385,7 +389,7 @@ class ISPH:
             self.bnd.wrap()
         if self.bad[None]:
             raise SolverError(f"{self.bad[None]} particle(s) have a NaN or infinite velocity at "
-                              f"t = {self.t + dt:.4f} s (the step diverged)")
+                              f"t = {self.t + dt:.4f} s (the step diverged){self._where_bad()}")
         self.t += dt
         self.step_count += 1
         max_u = float(self.max_u[None])
@@ -427,6 +431,20 @@ class ISPH:
         if num.viscous == "explicit" and max_mu > 0:
             cand.append(self.viscous_bound(max_mu))
         return min(cand)
+
+    def _where_bad(self) -> str:
+        """Where the first particle with a non-finite velocity, or outside the domain, started its step."""
+        nf = self.state.n_fluid
+        x0, u = self.state.x_old.to_numpy(), self.state.u.to_numpy()[:nf]
+        x = self.state.x.to_numpy()[:nf]
+        b = self.bounds
+        bad = ~np.isfinite(u).all(axis=1) | ~np.isfinite(x).all(axis=1)
+        bad |= (x[:, 0] < b[0]) | (x[:, 0] > b[1]) | (x[:, 1] < b[2]) | (x[:, 1] > b[3])
+        idx = np.flatnonzero(bad)
+        if idx.size == 0:
+            return ""
+        p = x0[idx[0]]
+        return f"; the first of them was at x = {p[0]:.4f} m, y = {p[1]:.4f} m"
 
     def _fmt_bounds(self):
         b = self.bounds
