@@ -202,21 +202,11 @@ class LBoxMetrics(Metrics):
                 self._profile_plot(run_dir / "profile.png", rows)]
 
     def _profile_plot(self, path, rows):
-        import matplotlib
-
-        matplotlib.use("Agg")
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
         from matplotlib.patches import Circle
-        from PIL import Image
-
-        from . import io
 
         s = self.cfg.scene
         prof = np.array(self.profile(self.sim.snapshot()["x"]))
-        fig = Figure(figsize=(9, 4), dpi=100)
-        FigureCanvasAgg(fig)
-        ax = fig.add_subplot(111)
+        fig, ax = _figure((9, 4))
         ax.fill_between(prof[:, 0], 0.0, prof[:, 1], color="0.75", step="mid", label="concrete (final)")
         ax.plot(prof[:, 0], prof[:, 1], color="k", lw=1.2, drawstyle="steps-mid")
         Lh, Ht = self.gate_x, s.trough_height
@@ -233,11 +223,7 @@ class LBoxMetrics(Metrics):
         ax.set_aspect("equal")
         ax.set_ylim(-0.01, max(0.2, float(prof[:, 1].max()) + 0.02))
         ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.canvas.draw()
-        img = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy())
-        io.save_png(path, img)
-        return path
+        return _save_figure(fig, path)
 
 
 class DamBreakMetrics(Metrics):
@@ -284,19 +270,33 @@ def for_scene(cfg, scene, sim) -> Metrics:
             "plates": PlatesMetrics}[cfg.scene_type](cfg, scene, sim)
 
 
-def _line_plot(path, rows, key, ylabel, x="time", xlabel="time [s]", ref=None, ref_label=""):
+def _figure(size):
+    """A headless matplotlib figure (Agg) and its one axes."""
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, dpi=100)
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot(111)
+
+
+def _save_figure(fig, path):
+    """Draw the figure and write it as a PNG (atomically)."""
     from PIL import Image
 
     from . import io
 
-    fig = Figure(figsize=(7, 4), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(111)
+    fig.tight_layout()
+    fig.canvas.draw()
+    io.save_png(path, Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()))
+    return path
+
+
+def _line_plot(path, rows, key, ylabel, x="time", xlabel="time [s]", ref=None, ref_label=""):
+    fig, ax = _figure((7, 4))
     ax.plot([r[x] for r in rows], [r[key] for r in rows], lw=1.8, label="scc-taichi")
     if ref is not None and math.isfinite(ref):
         ax.axhline(ref, color="k", ls="--", lw=1, label=f"{ref_label} ({ref:.3f})")
@@ -304,8 +304,4 @@ def _line_plot(path, rows, key, ylabel, x="time", xlabel="time [s]", ref=None, r
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right")
-    fig.tight_layout()
-    fig.canvas.draw()
-    img = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy())
-    io.save_png(path, img)
-    return path
+    return _save_figure(fig, path)

@@ -98,7 +98,6 @@ def _run_checked(cfg, t_end):
     prev_pos = prev["x"][np.argsort(prev["pid"])]
     crossings = 0
     while sim.t < t_end:
-        t0 = sim.t
         sim.step()
         snap = sim.snapshot()
         x = snap["x"][np.argsort(snap["pid"])]
@@ -117,7 +116,6 @@ def _run_checked(cfg, t_end):
             assert (y < edge + cfg.numerics.dx).all(), (sim.t, y.max(), edge)
             crossings += int(cross.sum())
         prev_pos = x
-        del t0
     assert sim.state.n_fluid == n0 and (np.sort(sim.snapshot()["pid"]) == pid0).all()
     return sim, crossings
 

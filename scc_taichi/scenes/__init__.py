@@ -76,6 +76,11 @@ def slump(cfg) -> Scene:
                  info={"area": float(0.5 * (2 * rb + 2 * rt) * H), "cone_top": H + s.gap})
 
 
+def bar_clear_gap(s) -> float | None:
+    """The clear gap [m] between the L-box bars (and from the floor and the top of the opening)."""
+    return (s.trough_height - s.bars * s.bar_diameter) / (s.bars + 1) if s.bars else None
+
+
 def lbox_bars(s) -> list:
     """The bars of an L-box section: ``bars`` circles of ``bar_diameter`` at ``bar_offset``
     downstream of the gate, spaced evenly over the gate opening (equal clear gaps from the floor,
@@ -83,7 +88,7 @@ def lbox_bars(s) -> list:
     n, d = s.bars, s.bar_diameter
     if n == 0:
         return []
-    gap = (s.trough_height - n * d) / (n + 1)
+    gap = bar_clear_gap(s)
     x = s.hopper_length + s.bar_offset
     return [Circle((x, gap + 0.5 * d + k * (gap + d)), 0.5 * d, name=f"bar_{k + 1}") for k in range(n)]
 
@@ -111,12 +116,11 @@ def lbox(cfg) -> Scene:
     rho, g = cfg.material.density, -cfg.gravity[1]
     top = Hh + s.headroom
     pad = 0.02
-    gap = (Ht - s.bars * s.bar_diameter) / (s.bars + 1) if s.bars else None
     return Scene("lbox", fluid, walls, (0.0, x_end, 0.0, top), (-pad, x_end + pad, -pad, top + pad),
                  pressure=hydrostatic(fluid, s.fill_height, rho, g), circles=bars,
                  info={"area": float(Lh * s.fill_height), "gate_x": Lh, "x_end": x_end,
                        "gate_open_time": s.gate_time + min(s.gate_lift, Ht) / s.gate_speed,
-                       "bar_clear_gap": gap})
+                       "bar_clear_gap": bar_clear_gap(s)})
 
 
 def dam_break(cfg) -> Scene:
