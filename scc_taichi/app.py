@@ -152,6 +152,7 @@ def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | Non
                 if sim.t >= next_sample - 1e-12 or need_frame:
                     snap = sim.snapshot()
                     row = mets.sample(snap, info)
+                    row["wall_s"] = wall_before + time.perf_counter() - t_wall0
                     rows.append(row)
                     next_sample = sim.t + sample_dt
                     if len(rows) % 200 == 0:  # a long run's time series is readable while it runs
@@ -204,6 +205,7 @@ def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | Non
                "wall_s_per_simulated_s": wall / sim.t if sim.t > 0 else None,
                "us_per_particle_step": 1e6 * sum(sim.timings.values()) / max(1, sim.step_count * sim.state.n_fluid),
                "stage_seconds": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
+               "cg_iterations_per_step": {k: v / max(1, sim.step_count) for k, v in sim.cg_iterations.items()},
                "wall_corrections": sim.wall_corrections,
                "renderer": renderer.backend if renderer else None}
     summary.update(mets.summary(rows, snap))

@@ -103,6 +103,7 @@ class Boundary:
         self.wb = ti.Vector.field(2, float, shape=self.nw)
         self.wv = ti.Vector.field(2, float, shape=self.nw)
         self.active = ti.field(ti.i32, shape=self.nw)
+        self.hits = ti.field(ti.i32, shape=self.nw)  # images each wall made in the last build
         self.wrule = ti.field(ti.i32, shape=self.nw)
         self.wrule.from_numpy(np.array([RULES[w.rule or default_rule] for w in self.walls] + [0] * (self.nw - len(self.walls)), np.int32))
         self.circles = list(circles)
@@ -200,6 +201,8 @@ class Boundary:
         self.st.n_img[None] = 0
         self.st.overflow[None] = 0
         self.n_near_over[None] = 0
+        for w in range(self.nw):
+            self.hits[w] = 0
         ti.loop_config(serialize=True)  # fixed order: runs are reproducible
         for i in range(self.st.n_fluid):
             x = self.st.x[i]
@@ -229,6 +232,7 @@ class Boundary:
             cnt = ti.min(cnt, MAX_NEAR_WALLS)
             for q in range(cnt):
                 w = self.near[i, q]
+                self.hits[w] += 1
                 A, beta = self.rule(w)
                 self.add_image(self.reflect(x, w), i, A, beta, self.g_normal(w), 1.0)
             for q1 in range(cnt):
@@ -333,6 +337,11 @@ class Boundary:
             elif self.st.x[i][0] < self.px0:
                 self.st.x[i][0] += L
                 self.st.x_old[i][0] += L
+
+    def walls_in_contact(self) -> list[bool]:
+        """Which walls mirrored at least one fluid particle in the last build (within R of the fluid)."""
+        h = self.hits.to_numpy()
+        return [bool(h[k]) for k in range(len(self.walls))]
 
     def build(self) -> int:
         """Rebuild every image from the fluid. Returns how many did not fit (0 when all is well)."""

@@ -28,6 +28,7 @@ def save(run_dir: Path, sim, loop_state: dict) -> None:
     io.atomic_write_bytes(Path(run_dir) / NPZ, buf.getvalue())
     meta = {"version": VERSION, "t": sim.t, "step": sim.step_count, "dt": sim.dt, "particles": nf,
             "timings": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
+            "cg_iterations": dict(sim.cg_iterations),
             "wall_corrections": sim.wall_corrections, "loop": loop_state}
     io.write_json(Path(run_dir) / META, meta)
 
@@ -65,5 +66,6 @@ def restore(sim, arrays: dict, meta: dict) -> None:
     sim.t, sim.step_count, sim.dt = float(meta["t"]), int(meta["step"]), float(meta["dt"])
     sim.timings.update(meta["timings"])
     sim.cg_shortfalls.update(meta["cg_shortfalls"])
+    sim.cg_iterations.update(meta.get("cg_iterations", {}))
     sim.wall_corrections = int(meta["wall_corrections"])
     sim.bnd.set_time(sim.t)

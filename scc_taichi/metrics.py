@@ -22,7 +22,7 @@ class Metrics:
     """Base: a row per sample with time, max speed, kinetic energy, CG iterations and dt."""
 
     columns = ["time", "step", "dt", "max_speed", "kinetic_energy", "ppe_iterations", "visc_iterations",
-               "images", "free_surface"]
+               "images", "free_surface", "wall_s"]
 
     def __init__(self, cfg, scene, sim):
         self.cfg, self.scene, self.sim = cfg, scene, sim

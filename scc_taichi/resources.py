@@ -2,7 +2,8 @@
 
 The memory estimate mirrors the solver's sizing (``ISPH.__init__``): the particle slots (fluid
 and mirror images), the per-particle fields and the neighbour table (``width`` entries per fluid
-particle holding an index, a kernel gradient, the Laplacian coefficient and the two CG weights),
+particle holding an index, a kernel gradient, the Laplacian coefficient, the two CG weights and
+the two CGs' compacted rows),
 times 1.3 for Taichi's own buffers, plus the Taichi runtime. A run that would not fit in 80 % of
 the memory free now is refused with one line naming ``numerics.dx``. The particle count comes
 from the scene's fluid area, before any array is built.
@@ -36,7 +37,9 @@ def estimate_bytes(cfg, n_fluid: int, n_images: int) -> int:
     n_total = n_fluid + n_images
     slots = n_total * (19 * r + 8)
     fluid = n_fluid * (31 * r + 24)
-    table = n_fluid * width * (4 + 5 * r)
+    # neighbour index, kernel gradient, F, two assembled CG weights; per CG the compacted rows
+    # (source, rule slot, weight)
+    table = n_fluid * width * (4 + 5 * r + 2 * (8 + r))
     return int(1.3 * (slots + fluid + table)) + RUNTIME_BYTES
 
 

@@ -179,3 +179,109 @@ def test_runs_are_reproducible():
         snaps.append(sim.snapshot())
     np.testing.assert_array_equal(snaps[0]["x"], snaps[1]["x"])
     np.testing.assert_array_equal(snaps[0]["p"], snaps[1]["p"])
+
+
+# ---------------------------------------------------------------------------------- CG, time step, shear rate
+@pytest.mark.parametrize("wall_velocity", ["no_slip", "free_slip"])
+def test_viscous_cg_solves_the_assembled_system(wall_velocity):
+    """The implicit viscous system (2D unknowns, wall rules on the images, own images on the
+    diagonal): SSOR in Eisenstat's form and Jacobi reach the same x, and M x = b holds when checked
+    straight from the neighbour table (not from the CG's compacted rows)."""
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.06}, dict(TABLE1, mu0_ratio=1000.0),
+                      {"dx": 0.004, "wall_velocity": wall_velocity})
+    sols = {}
+    for pc in ("jacobi", "ssor"):
+        sim = _sim(cfg)
+        _prepare(sim)
+        rng = np.random.default_rng(3)
+        u = rng.normal(0.0, 0.05, (sim.state.n_total, 2)).astype(np.float32)
+        sim.state.u.from_numpy(u)
+        sim.bnd.images_velocity(0.0)
+        sim._viscosity(1)
+        sim.bnd.images_copy_scalars()
+        sim._assemble_viscous(2e-3, 0.0, 0)
+        cg = sim.cg_u
+        b = cg.b.to_numpy()
+        it, res = cg.solve(1.0, True, pc, 1.5, 1e-6, 5000)
+        assert res <= 1e-6 * 1.01, (pc, res)
+        cg.apply_to(cg.x, cg.Aq, 1.0, True)
+        true = np.linalg.norm(cg.Aq.to_numpy() - b) / np.linalg.norm(b)
+        assert true < 5e-6, (pc, true)  # f32: the recurrence and the recomputed residual agree
+        sols[pc] = (cg.x.to_numpy(), it)
+    x_j, it_j = sols["jacobi"]
+    x_s, it_s = sols["ssor"]
+    assert np.abs(x_j - x_s).max() < 1e-4 * np.abs(x_j).max()
+    assert it_s < 0.6 * it_j, (it_s, it_j)
+
+
+def test_a_moving_wall_limits_dt_only_while_it_touches_the_fluid():
+    """The lifted cone moves at 0.1 m/s: while it mirrors particles, dt <= C h / 0.1 m/s; once
+    clear of the concrete it only may not move more than R/2 in a step."""
+    from scc_taichi import config
+    from conftest import ROOT
+
+    cfg = config.load(ROOT / "configs" / "slump_coarse.json", ["numerics.dx=0.006"])
+    sim = _sim(cfg)
+    while sim.t < 0.15:
+        sim.step()
+    lift = cfg.scene.lift_speed
+    touching = sim.bnd.walls_in_contact()
+    assert any(touching[:2])  # the two cone walls still mirror concrete at 0.15 s
+    cfl_wall = cfg.numerics.cfl * sim.h0 / lift
+    assert sim.next_dt(1.0, 0.0, 0.0, 0.0) <= cfl_wall * (1 + 1e-9)
+    sim.bnd.walls_in_contact = lambda: [False] * len(sim.scene.walls)
+    dt_clear = sim.next_dt(1.0, 0.0, 0.0, 0.0)
+    assert dt_clear == pytest.approx(min(cfg.numerics.dt_max, 0.5 * sim.R / lift))
+    assert dt_clear > 1.3 * cfl_wall
+
+
+@pytest.mark.parametrize("corrected, tol", [(1, 0.02), (0, None)])
+def test_shear_rate_of_a_linear_flow_at_the_free_surface(corrected, tol):
+    """u = (a y, 0) has gammadot = |a| everywhere. The corrected gradient gets it on the free
+    surface, where the kernel is cut; the plain SPH gradient (METHOD.md section 4) misses part of
+    it there (that softer surface layer made the slump's spread ~10 % short)."""
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.05}, dict(TABLE1, mu0_ratio=1000.0),
+                      {"dx": 0.004, "wall_velocity": "free_slip"})
+    sim = _sim(cfg)
+    _prepare(sim)
+    a = 2.0
+    x = sim.state.x.to_numpy()
+    u = np.zeros_like(x)
+    u[:, 0] = a * x[:, 1]
+    sim.state.u.from_numpy(u.astype(np.float32))
+    sim.bnd.images_velocity(0.0)
+    nf = sim.state.n_fluid
+    sim._viscosity(corrected)
+    gd = sim.state.gammadot.to_numpy()
+    fs = sim.state.fs.to_numpy().astype(bool)
+    xf = x[:nf]
+    away = (xf[:, 0] > sim.R) & (xf[:, 0] < 0.1 - sim.R)  # the side walls' free-slip images bend u
+    top = fs & away
+    assert top.sum() > 10
+    err = np.abs(gd[top] - a) / a
+    if tol is not None:
+        assert err.max() < tol, err.max()
+    else:
+        assert np.median(gd[top]) < 0.8 * a  # the plain gradient loses a fifth or more on the surface
+
+
+def test_fixed_time_step_bypasses_every_bound():
+    """numerics.dt_fixed (stability studies): every step takes it, even past the explicit bound,
+    which the watchdog then catches as a diverged step."""
+    from scc_taichi.solver import SolverError
+
+    cfg = make_config({"type": "plates", "gap": 0.02, "length": 0.02, "body_force": 2.0},
+                      dict(TABLE1, yield_stress=0.0, plastic_viscosity=20.0),
+                      {"dx": 0.002, "viscous": "explicit", "dt_fixed": 2e-3})
+    sim = _sim(cfg)
+    bound = sim.viscous_bound(20.0)
+    assert 20 * bound < 2e-3 < 30 * bound  # far past the explicit bound (8.6e-5 s)
+    with pytest.raises(SolverError, match="NaN or infinite|left the domain"):
+        for _ in range(400):
+            assert sim.step().dt == pytest.approx(2e-3)
+    cfg = make_config({"type": "plates", "gap": 0.02, "length": 0.02, "body_force": 2.0},
+                      dict(TABLE1, yield_stress=0.0, plastic_viscosity=20.0), {"dx": 0.002, "dt_fixed": 2e-3})
+    sim = _sim(cfg)  # the implicit default at the same step
+    for _ in range(400):
+        assert sim.step().dt == pytest.approx(2e-3)
+    assert np.isfinite(sim.snapshot()["u"]).all()

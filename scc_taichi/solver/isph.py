@@ -102,12 +102,15 @@ class ISPH:
         self.dt = self.initial_dt()
         self.last = None
         self.cg_shortfalls = {"pressure": 0, "viscous": 0}
+        self.cg_iterations = {"pressure": 0, "viscous": 0}  # summed over the run's steps
         self.wall_corrections = 0  # particles put back by Boundary.keep_out (should stay 0)
         self.timings = {k: 0.0 for k in ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")}
 
     # ================================================================== derived numbers
     def initial_dt(self) -> float:
         num = self.cfg.numerics
+        if num.dt_fixed > 0:
+            return num.dt_fixed
         g = float(np.linalg.norm(self.g))
         dt = num.dt_max
         if g > 0:
@@ -147,10 +150,13 @@ class ISPH:
         return L
 
     @ti.kernel
-    def _viscosity(self):
-        """gammadot and mu_eff from the current velocity (u*); tau for the explicit step."""
+    def _viscosity(self, corrected: ti.i32):
+        """gammadot and mu_eff from the current velocity; tau for the explicit step. corrected:
+        grad u = (sum_j V u_ji (x) gW_ij) Lc_i^T, exact for a linear field where the kernel is cut."""
         for i in range(self.state.n_fluid):
             L = self.grad_u(i)
+            if corrected:
+                L = L @ self.nbrs.Lc[i].transpose()
             gd = shear_rate(L)
             mu = cross(gd, self.mu_p, self.tau_y, self.mu0, self.n_cross)
             self.state.gammadot[i] = gd
@@ -342,7 +348,7 @@ class ISPH:
             # mu_eff of the implicit step is lagged: from u^n, the last divergence-free velocity.
             # (From u* it would see the whole increment dt g as shear against a no-slip wall.)
             self.bnd.images_velocity(0.0)
-            self._viscosity()
+            self._viscosity(1 if num.velocity_gradient == "corrected" else 0)
         if incremental:
             self.bnd.images_pressure()
             self._pressure_accel(0.0, corrected)
@@ -350,7 +356,7 @@ class ISPH:
         self.bnd.images_velocity(shift)
         # --- 2. viscous stress (Cross model) --------------------------------------------------------
         if not implicit:
-            self._viscosity()  # the paper: gammadot and mu_eff from u*
+            self._viscosity(1 if num.velocity_gradient == "corrected" else 0)  # the paper: gammadot and mu_eff from u*
         self.bnd.images_copy_scalars()
         visc_it, visc_res = 0, 0.0
         if implicit:
@@ -402,6 +408,8 @@ class ISPH:
               "rest": t5 - t4}
         for k, v in tm.items():
             self.timings[k] += v
+        self.cg_iterations["pressure"] += ppe_it
+        self.cg_iterations["viscous"] += visc_it
         self.last = StepInfo(self.t, dt, self.step_count, ppe_it, ppe_res, visc_it, visc_res, max_u,
                              int(st.n_img[None]), int(nfs), tm)
         return self.last
@@ -419,10 +427,20 @@ class ISPH:
 
     def next_dt(self, dt: float, max_u: float, max_a: float, max_mu: float) -> float:
         num = self.cfg.numerics
+        if num.dt_fixed > 0:
+            return num.dt_fixed
         h = self.h0
-        wall_u = max((float(np.linalg.norm(w.velocity_at(self.t))) for w in self.scene.walls), default=0.0)
-        u = max(max_u, wall_u)
+        # a moving wall limits the step through the CFL condition while it touches the fluid (has
+        # images); a wall clear of it (a lifted cone) only may not move more than R/2 in a step
         cand = [num.dt_max, dt * num.dt_growth]
+        wall_u = 0.0
+        for w, touching in zip(self.scene.walls, self.bnd.walls_in_contact()):
+            speed = float(np.linalg.norm(w.velocity_at(self.t)))
+            if touching:
+                wall_u = max(wall_u, speed)
+            elif speed > 0:
+                cand.append(0.5 * self.R / speed)
+        u = max(max_u, wall_u)
         if u > 0:
             cand.append(num.cfl * h / u)
         a = max_a if num.force_bound == "net" else max(max_a, float(np.linalg.norm(self.g)))

@@ -1,0 +1,145 @@
+"""Speed of the default slump (configs/slump.json): to rest, per stage, per resolution, start-up.
+
+    python -m benchmarks.speed                # everything; writes benchmarks/results/speed.json
+    python -m benchmarks.speed --no-full      # skip the run to rest (start-up and step cost only)
+
+Figures:
+- the whole default run as a user starts it (frames and GIFs included): wall time to rest, steps,
+  mean dt, wall seconds per simulated second (whole run and first 3 s), microseconds per
+  particle-step, ms per step and stage, CG iterations per step;
+- the step cost over the first ``--window`` simulated seconds at dx = 4, 2.8, 2 and 1.4 mm (the
+  same stretch of the same flow), in microseconds per particle-step and per particle-iteration;
+- start-up: wall seconds from process start to the end of the first step, with an empty
+  (cold) and a filled (warm) Taichi offline cache.
+"""
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+from ._common import ROOT, machine, table, write
+
+CONFIG = ROOT / "configs" / "slump.json"
+STAGES = ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")
+
+_FIRST_STEP = r"""
+import sys, time, json
+t_import = time.time()
+sys.path.insert(0, {root!r})
+from scc_taichi import config, runtime, scenes
+from scc_taichi.solver import ISPH
+runtime.init("cpu", "f32")
+t_init = time.time()
+cfg = config.load({config!r})
+sim = ISPH(cfg, scenes.build(cfg))
+t_built = time.time()
+sim.step()
+t_step = time.time()
+print(json.dumps({{"import": t_import, "init": t_init, "built": t_built, "step": t_step}}))
+"""
+
+
+def startup(cache_dir: str) -> dict:
+    env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=cache_dir)
+    t0 = time.time()
+    out = subprocess.run([sys.executable, "-c", _FIRST_STEP.format(root=str(ROOT), config=str(CONFIG))],
+                         env=env, capture_output=True, text=True, check=True)
+    t = json.loads(out.stdout.strip().splitlines()[-1])
+    return {"first_step_after_start_s": t["step"] - t0, "python_start_s": t["import"] - t0,
+            "imports_and_init_s": t["init"] - t["import"], "scene_and_fields_s": t["built"] - t["init"],
+            "first_step_s": t["step"] - t["built"]}
+
+
+def _stage_ms(timings: dict, steps: int) -> dict:
+    return {f"{k}_ms": 1e3 * timings[k] / max(1, steps) for k in STAGES}
+
+
+def full_run() -> dict:
+    """The default slump as a user runs it: python main.py --config configs/slump.json."""
+    from scc_taichi import app, config
+
+    cfg = config.load(CONFIG, ["run.progress_interval=0"])
+    res = app.run(cfg, str(ROOT / "outputs" / "benchmarks"), log=lambda *a: None)
+    s = res.summary
+    with open(res.run_dir / "timeseries.csv") as f:
+        first3 = [r for r in csv.DictReader(f) if float(r["time"]) <= 3.0]
+    w3 = float(first3[-1]["wall_s"]) / float(first3[-1]["time"]) if first3 else None
+    n = s["particles"] * s["steps"]
+    return {"status": s["status"], "t_rest_s": s["time_s"], "wall_s": s["wall_time_s"], "steps": s["steps"],
+            "particles": s["particles"], "mean_dt_ms": 1e3 * s["mean_dt_s"],
+            "wall_s_per_sim_s": s["wall_s_per_simulated_s"], "wall_s_per_sim_s_first_3s": w3,
+            "us_per_particle_step": 1e6 * s["wall_time_s"] / n,
+            "solver_us_per_particle_step": s["us_per_particle_step"],
+            "ppe_it_per_step": s["cg_iterations_per_step"]["pressure"],
+            "visc_it_per_step": s["cg_iterations_per_step"]["viscous"],
+            **_stage_ms(s["stage_seconds"], s["steps"]), "first_step_s": s["first_step_s"],
+            "final_spread_m": s["final_spread_m"], "spread_rel_diff": s["spread_relative_difference"],
+            "run_dir": str(res.run_dir)}
+
+
+def step_cost(dx_mm: float, window: float) -> dict:
+    """Solver cost per particle-step over the first ``window`` s at dx (the first, compiling step
+    not counted)."""
+    from scc_taichi import config, scenes
+    from scc_taichi.solver import ISPH
+
+    cfg = config.load(CONFIG, [f"numerics.dx={dx_mm / 1000}"])
+    sim = ISPH(cfg, scenes.build(cfg))
+    sim.step()
+    t0 = time.perf_counter()
+    k0 = sim.step_count
+    base = dict(sim.timings)
+    it0 = dict(sim.cg_iterations)
+    while sim.t < window:
+        sim.step()
+    wall = time.perf_counter() - t0
+    steps = sim.step_count - k0
+    n = sim.state.n_fluid
+    ppe = (sim.cg_iterations["pressure"] - it0["pressure"]) / steps
+    visc = (sim.cg_iterations["viscous"] - it0["viscous"]) / steps
+    timings = {k: sim.timings[k] - base[k] for k in STAGES}
+    return {"dx_mm": dx_mm, "particles": n, "steps": steps, "ms_per_step": 1e3 * wall / steps,
+            "us_per_particle_step": 1e6 * wall / (steps * n), "ppe_it_per_step": ppe, "visc_it_per_step": visc,
+            "us_per_particle_iteration": 1e6 * (timings["ppe_solve"] + timings["viscous"]) / (steps * n * (ppe + visc)),
+            **_stage_ms(timings, steps)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--no-full", action="store_true", help="skip the default run to rest")
+    ap.add_argument("--window", type=float, default=0.25, help="simulated seconds of the step-cost runs")
+    ap.add_argument("--dx", type=float, nargs="*", default=[4.0, 2.8, 2.0, 1.4], help="step-cost resolutions [mm]")
+    a = ap.parse_args(argv)
+    out = {"machine": machine(), "config": str(CONFIG.relative_to(ROOT))}
+
+    with tempfile.TemporaryDirectory() as cache:
+        out["startup"] = {"cold": startup(cache), "warm": startup(cache)}
+    print(table([{"cache": k, **v} for k, v in out["startup"].items()],
+                ["cache", "first_step_after_start_s", "python_start_s", "imports_and_init_s", "scene_and_fields_s",
+                 "first_step_s"]))
+
+    from scc_taichi import runtime
+
+    runtime.init("cpu", "f32")
+    out["step_cost"] = [step_cost(d, a.window) for d in a.dx]
+    cols = ["dx_mm", "particles", "steps", "ms_per_step", "us_per_particle_step", "ppe_it_per_step",
+            "visc_it_per_step", "us_per_particle_iteration", *[f"{k}_ms" for k in STAGES]]
+    print(table(out["step_cost"], cols))
+    us = [r["us_per_particle_step"] for r in out["step_cost"]]
+    out["step_cost_spread"] = max(us) / min(us) - 1.0
+    print(f"us/particle-step: largest / smallest - 1 = {out['step_cost_spread']:.1%}")
+    write("speed", out)
+    if not a.no_full:
+        out["full"] = full_run()
+        print(table([out["full"]], ["status", "t_rest_s", "wall_s", "steps", "mean_dt_ms", "wall_s_per_sim_s",
+                                    "wall_s_per_sim_s_first_3s", "us_per_particle_step", "ppe_it_per_step",
+                                    "visc_it_per_step", *[f"{k}_ms" for k in STAGES], "final_spread_m"]))
+    print(f"written: {write('speed', out)}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
