@@ -9,7 +9,7 @@ process (so f32/f64 can differ), frames off, with the settings of its series cha
 - resolution: dx = 8, 5.6, 4, 2.8, 2 mm (default method);
 - at dx = 4 mm, one change each from the default: kernel (cubic, Wendland), fixed smoothing
   length, plain velocity gradient, mu_0/mu_p = 10 and 100, PPE tolerance 1e-3, 1e-4, 1e-6, f64,
-  and no at-rest stop (60 s: how much the spread still creeps after the default stop);
+  dt_max 5, 10 and 50 ms (default 20), and no at-rest stop (60 s: how much the spread still creeps after the default stop);
 - explicit against implicit viscosity: the explicit step's bound (0.125 rho h^2 / mu_0, about
   3e-7 s at mu_0 = 1000 mu_p) makes a run to rest take tens of millions of steps, so this pair
   runs at dx = 5.6 mm, mu_0 = 10 mu_p, for the first second, and compares the spread at 1 s.
@@ -40,6 +40,7 @@ SERIES = {
     "mu0_ratio": [(f"mu0/mu_p {r:g}", BASE_DX, [f"material.mu0_ratio={r}"]) for r in (10.0, 100.0)],
     "ppe_tol": [(f"ppe_tol {t:g}", BASE_DX, [f"numerics.ppe_tol={t}"]) for t in (1e-3, 1e-4, 1e-6)],
     "precision": [("f64", BASE_DX, ["numerics.precision=f64"])],
+    "dt_max": [(f"dt_max {d:g} s", BASE_DX, [f"numerics.dt_max={d}"]) for d in (0.005, 0.01, 0.05)],
     "rest": [("no rest stop, 60 s", BASE_DX, ["run.t_end=60", "run.stop_at_rest=false"])],
     "viscous": [(f"{v}, mu0/mu_p 10, t = 1 s", 5.6, [f"numerics.viscous={v}", "material.mu0_ratio=10",
                                                      "run.t_end=1.0", "run.stop_at_rest=false"])
@@ -48,15 +49,18 @@ SERIES = {
 
 
 def run_one(series, label, dx_mm, extra):
-    cmd = [sys.executable, str(ROOT / "main.py"), "--config", str(ROOT / "configs" / "slump.json"), "--out", str(OUT),
-           "--set", f"numerics.dx={dx_mm / 1000}", "run.render=false", "run.progress_interval=0",
-           "run.checkpoint_interval=0", *extra]
+    sets = [f"numerics.dx={dx_mm / 1000}", "run.render=false", "run.progress_interval=0", "run.checkpoint_interval=0",
+            *extra]
+    cmd = [sys.executable, str(ROOT / "main.py"), "--config", str(ROOT / "configs" / "slump.json"), "--out", str(OUT)]
+    for kv in sets:
+        cmd += ["--set", kv]
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     row = {"series": series, "label": label, "dx_mm": dx_mm, "settings": " ".join(extra), "process_wall_s": wall}
-    if p.returncode == 2:  # refused by the config checks: say why
-        row.update(status="refused", message=p.stderr.strip().splitlines()[-1] if p.stderr.strip() else "")
+    last = (p.stderr.strip() or p.stdout.strip()).splitlines()[-1:] or [""]
+    if p.returncode == 2 and last[0].startswith("error: "):  # refused by the config checks: say why
+        row.update(status="refused", message=last[0])
         return row
     run_dir = None
     for line in p.stdout.splitlines():
@@ -111,6 +115,8 @@ def plot(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if not any(r.get("wall_s") for r in rows):
+        return
     fig, ax = plt.subplots(figsize=(8, 5))
     res = sorted((r for r in rows if r["series"] == "resolution" and r.get("wall_s")), key=lambda r: -r["dx_mm"])
     ax.plot([r["wall_s"] for r in res], [100 * abs(r["err_analytic"]) for r in res], "k-o", label="resolution (default method)")
@@ -118,7 +124,7 @@ def plot(rows, path):
         ax.annotate(f"{r['dx_mm']:g} mm", (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                     xytext=(5, 4), fontsize=8)
     markers = dict(kernel="s", smoothing="^", velocity_gradient="v", mu0_ratio="D", ppe_tol="P", precision="*",
-                   rest="X")
+                   dt_max="<", rest="X")
     for name, m in markers.items():
         pts = [r for r in rows if r["series"] == name and r.get("wall_s")]
         if pts:

@@ -28,6 +28,7 @@ def _sim(cfg):
 
 def lbox_10s():
     from scc_taichi import config, metrics
+    from scc_taichi.solver import SolverError
 
     cfg = config.load(ROOT / "configs" / "lbox_coarse.json")
     sim = _sim(cfg)
@@ -35,13 +36,17 @@ def lbox_10s():
     n0 = sim.state.n_fluid
     hist = []
     max_images = 0
-    while sim.t < 10.0:
-        info = sim.step()
-        max_images = max(max_images, info.n_images)
-        if not hist or sim.t - hist[-1][0] >= 0.1:
-            x = sim.state.fluid("x")
-            h1, h2 = m.heights(x)
-            hist.append((sim.t, info.max_speed, h1, h2, m.front(x)))
+    failure = ""
+    try:
+        while sim.t < 10.0:
+            info = sim.step()
+            max_images = max(max_images, info.n_images)
+            if not hist or sim.t - hist[-1][0] >= 0.1:
+                x = sim.state.fluid("x")
+                h1, h2 = m.heights(x)
+                hist.append((sim.t, info.max_speed, h1, h2, m.front(x)))
+    except SolverError as e:
+        failure = str(e)
     h = np.array(hist)
     late = h[h[:, 0] >= 5.0]
     return {"case": "L-box 10 s", "particles": n0, "particles_end": sim.state.n_fluid, "steps": sim.step_count,
@@ -50,11 +55,12 @@ def lbox_10s():
             "H2_drift_last_5s_mm": float(1e3 * (late[:, 3].max() - late[:, 3].min())),
             "front_drift_last_5s_mm": float(1e3 * (late[:, 4].max() - late[:, 4].min())),
             "wall_corrections": sim.wall_corrections, "max_mirror_particles": max_images,
-            "walls": len(sim.scene.walls), "bars": len(sim.scene.circles)}
+            "walls": len(sim.scene.walls), "bars": len(sim.scene.circles), "failure": failure[:200]}
 
 
 def column_10s(material, label):
     from scc_taichi import config
+    from scc_taichi.solver import SolverError
 
     cfg = config.from_dict({"scene": {"type": "tank", "width": 0.1, "fluid_height": 0.1, "wall_height": 0.12},
                             "material": material, "numerics": {"dx": 0.004}})
@@ -63,10 +69,14 @@ def column_10s(material, label):
     order0 = np.argsort(x0["pid"])
     max_u = 0.0
     max_images = 0
-    while sim.t < 10.0:
-        info = sim.step()
-        max_u = max(max_u, info.max_speed) if sim.t > 1.0 else max_u
-        max_images = max(max_images, info.n_images)
+    failure = ""
+    try:
+        while sim.t < 10.0:
+            info = sim.step()
+            max_u = max(max_u, info.max_speed) if sim.t > 1.0 else max_u
+            max_images = max(max_images, info.n_images)
+    except SolverError as e:
+        failure = str(e)
     s = sim.snapshot()
     order = np.argsort(s["pid"])
     disp = np.linalg.norm(s["x"][order] - x0["x"][order0], axis=1)
@@ -80,7 +90,7 @@ def column_10s(material, label):
             "mean_displacement_mm": float(1e3 * disp.mean()), "max_displacement_mm": float(1e3 * disp.max()),
             "p_max_rel_err": float((np.abs(s["p"][below] - ex) / ex).max()),
             "surface_level_mm": float(1e3 * ys), "wall_corrections": sim.wall_corrections,
-            "max_mirror_particles": max_images, "walls": len(sim.scene.walls)}
+            "max_mirror_particles": max_images, "walls": len(sim.scene.walls), "failure": failure[:200]}
 
 
 def domain_pairs():
@@ -127,7 +137,7 @@ def main(argv=None):
     rows = [lbox_10s(),
             column_10s({"density": 1000.0, "plastic_viscosity": 1e-3, "yield_stress": 0.0}, "water"),
             column_10s({"density": 2380.0, "plastic_viscosity": 48.4, "yield_stress": 56.3}, "Table 1 mix")]
-    print(table(rows, ["case", "particles", "particles_end", "steps", "max_speed_last_5s", "max_speed_after_1s",
+    print(table(rows, ["case", "t_s", "failure", "particles", "particles_end", "steps", "max_speed_last_5s", "max_speed_after_1s",
                        "H1_drift_last_5s_mm", "H2_drift_last_5s_mm", "front_drift_last_5s_mm",
                        "mean_displacement_mm", "p_max_rel_err", "wall_corrections", "max_mirror_particles", "walls"]))
     dom = domain_pairs()

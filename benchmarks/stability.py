@@ -8,7 +8,10 @@ to t = 0.3 s, when the concrete is slumping at ~0.5 m/s under the rising cone. I
 ``STEPS`` steps at the fixed dt = m * dt_CFL, dt_CFL = C h_0 / sqrt(g H) (C = 0.2, H the cone
 height: the CFL step at the free-fall speed of the fill), with mu_0 = r mu_p. A case is stable
 when the solver's watchdog (NaN/Inf, domain exit, CG failure) stays silent and the largest speed
-stays below 2 sqrt(g H). The explicit step's bound dt <= 0.125 rho h_0^2 / mu_0 is drawn on the
+stays below 2 sqrt(g H); it drifted when the speed passed 2 sqrt(g H) but stayed below 10 sqrt(g H),
+and diverged past that or on the watchdog. (Drift is what very small steps do here: a free-surface
+particle (p = 0 row) gains ~0.02 m/s per step whatever dt, from the approximate projection that
+each step repeats; at dt = 5e-8 s that is 4e5 m/s^2.) The explicit step's bound dt <= 0.125 rho h_0^2 / mu_0 is drawn on the
 map.
 """
 import csv
@@ -44,32 +47,38 @@ def start_state():
     return sim.snapshot(), sim.t
 
 
-def one(snap, t0, viscous, ratio, multiple, dt_cfl, u_ref):
+def group(snap, t0, viscous, ratio, dt_cfl, u_ref):
+    """Every multiple for one (viscous step, mu_0/mu_p): one solver (its kernels compile once),
+    reset to the start state for each time step."""
     from scc_taichi import scenes
     from scc_taichi.solver import ISPH, SolverError
 
-    dt = multiple * dt_cfl
-    cfg = _cfg([f"numerics.viscous={viscous}", f"material.mu0_ratio={ratio}", f"numerics.dt_fixed={dt}",
-                "numerics.dt_min=1e-12"])
-    scene = scenes.build(cfg)
-    sim = ISPH(cfg, scene)
+    cfg = _cfg([f"numerics.viscous={viscous}", f"material.mu0_ratio={ratio}", "numerics.dt_min=1e-12"])
+    sim = ISPH(cfg, scenes.build(cfg))
     order = np.argsort(snap["pid"])
-    sim.state.load(snap["x"][order], snap["u"][order], snap["p"][order])
-    sim.t, sim.dt = t0, dt
-    why, max_u = "", 0.0
-    try:
-        for _ in range(STEPS):
-            info = sim.step()
-            max_u = max(max_u, info.max_speed)
-            if not math.isfinite(info.max_speed) or info.max_speed > 2.0 * u_ref:
-                why = f"max speed {info.max_speed:.3g} m/s"
-                break
-    except SolverError as e:
-        why = str(e).split(" at t =")[0]
     bound = sim.viscous_bound(sim.mu0)
-    return {"viscous": viscous, "mu0_ratio": ratio, "dt_over_cfl": multiple, "dt_s": dt,
-            "explicit_bound_over_cfl": bound / dt_cfl, "stable": not why, "steps": sim.step_count,
-            "max_speed": max_u, "failure": why}
+    rows = []
+    for multiple in MULTIPLES:
+        dt = multiple * dt_cfl
+        sim.state.load(snap["x"][order], snap["u"][order], snap["p"][order])
+        sim.t, sim.step_count, sim.dt, sim.wall_corrections = t0, 0, dt, 0
+        sim.next_dt = lambda *a, dt=dt: dt  # the fixed step of numerics.dt_fixed, without a new solver
+        why, max_u, outcome = "", 0.0, "stable"
+        try:
+            for _ in range(STEPS):
+                info = sim.step()
+                max_u = max(max_u, info.max_speed)
+                if not math.isfinite(info.max_speed) or info.max_speed > 10.0 * u_ref:
+                    why, outcome = f"max speed {info.max_speed:.3g} m/s", "diverged"
+                    break
+        except SolverError as e:
+            why, outcome = str(e).split(" at t =")[0], "diverged"
+        if outcome == "stable" and max_u > 2.0 * u_ref:
+            outcome, why = "drift", f"max speed {max_u:.3g} m/s after {STEPS} steps"
+        rows.append({"viscous": viscous, "mu0_ratio": ratio, "dt_over_cfl": multiple, "dt_s": dt,
+                     "explicit_bound_over_cfl": bound / dt_cfl, "outcome": outcome, "stable": outcome == "stable",
+                     "steps": sim.step_count, "max_speed": max_u, "failure": why})
+    return rows
 
 
 def plot(rows, dt_cfl, path):
@@ -83,8 +92,8 @@ def plot(rows, dt_cfl, path):
         for r in rows:
             if r["viscous"] != v:
                 continue
-            ax.scatter(r["dt_over_cfl"], r["mu0_ratio"], marker="o" if r["stable"] else "x", s=60,
-                       c="tab:green" if r["stable"] else "tab:red")
+            m, c = {"stable": ("o", "tab:green"), "drift": ("s", "tab:orange"), "diverged": ("x", "tab:red")}[r["outcome"]]
+            ax.scatter(r["dt_over_cfl"], r["mu0_ratio"], marker=m, s=60, c=c)
         ratios = np.array(RATIOS)
         b = [r["explicit_bound_over_cfl"] for r in rows if r["viscous"] == "explicit"]
         rs = [r["mu0_ratio"] for r in rows if r["viscous"] == "explicit"]
@@ -98,7 +107,7 @@ def plot(rows, dt_cfl, path):
         ax.grid(alpha=0.3, which="both")
         ax.legend(loc="lower left", fontsize=8)
     axes[0].set_ylabel("mu_0 / mu_p")
-    fig.suptitle(f"slump, dx = {DX * 1e3:g} mm, {STEPS} steps from t = {T_START} s (o stable, x diverged); "
+    fig.suptitle(f"slump, dx = {DX * 1e3:g} mm, {STEPS} steps from t = {T_START} s (o stable; square: drift past 2 sqrt(gH); x diverged: watchdog or past 10 sqrt(gH)); "
                  f"dt_CFL = {dt_cfl * 1e3:.3f} ms", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -114,9 +123,8 @@ def main(argv=None):
     u_ref = math.sqrt(9.81 * cfg.scene.height)
     dt_cfl = cfg.numerics.cfl * h0 / u_ref
     snap, t0 = start_state()
-    rows = [one(snap, t0, v, r, m, dt_cfl, u_ref) for v in ("explicit", "implicit") for r in RATIOS
-            for m in MULTIPLES]
-    print(table(rows, ["viscous", "mu0_ratio", "dt_over_cfl", "dt_s", "explicit_bound_over_cfl", "stable", "max_speed",
+    rows = [row for v in ("explicit", "implicit") for r in RATIOS for row in group(snap, t0, v, r, dt_cfl, u_ref)]
+    print(table(rows, ["viscous", "mu0_ratio", "dt_over_cfl", "dt_s", "explicit_bound_over_cfl", "outcome", "max_speed",
                        "failure"]))
     RESULTS.mkdir(parents=True, exist_ok=True)
     with open(RESULTS / "stability.csv", "w", newline="") as f:

@@ -23,6 +23,7 @@ class RunResult:
     run_dir: Path
     summary: dict
     ok: bool
+    final: dict | None = None  # the last snapshot (x, u, p, gammadot, mu, fs, lev, pid of the fluid)
 
 
 def _frame_times(run, t_end):
@@ -223,7 +224,7 @@ def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | Non
         if k in summary:
             v = summary[k]
             log(f"  {k} = {v:.4g}" if isinstance(v, float) else f"  {k} = {v}")
-    return RunResult(run_dir, summary, status in ("rest", "t_end"))
+    return RunResult(run_dir, summary, status in ("rest", "t_end"), snap)
 
 
 def exit_code(result: RunResult) -> int:

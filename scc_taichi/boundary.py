@@ -90,9 +90,10 @@ class Circle:
 @ti.data_oriented
 class Boundary:
     def __init__(self, state, walls: list[Wall], radius: float, default_rule: str, density: float,
-                 gravity, periodic_x=None, circles=()):
+                 gravity, periodic_x=None, circles=(), mirror_walls: bool = True):
         self.st = state
         self.walls = list(walls)
+        self.mirror_walls = bool(mirror_walls)  # False: the repulsive-wall foil (no images of straight walls)
         self.nw = max(1, len(self.walls))
         self.R = float(radius)
         self.rho = float(density)
@@ -208,7 +209,7 @@ class Boundary:
             x = self.st.x[i]
             cnt = 0
             for w in range(self.nw):
-                if self.active[w]:
+                if self.active[w] and ti.static(self.mirror_walls):
                     a, b = self.wa[w], self.wb[w]
                     ab = b - a
                     s = (x - a).dot(ab) / ab.norm_sqr()
@@ -325,6 +326,27 @@ class Boundary:
                         self.st.u[i] = u - un * n
                     n_fixed += 1
         return n_fixed
+
+    @ti.kernel
+    def repulse(self, dt: float, D: float, r0: float):
+        """The foil of the mirror walls: a Lennard-Jones boundary force (Monaghan 1994) per unit
+        mass, f = D ((r0/d)^12 - (r0/d)^4) / d along the wall normal, for a particle at distance
+        d < r0 of a wall segment; u += dt f. No images: the kernel is cut at the wall."""
+        for i in range(self.st.n_fluid):
+            x = self.st.x[i]
+            f = ti.Vector([0.0, 0.0])
+            for w in range(self.nw):
+                if self.active[w]:
+                    a, b = self.wa[w], self.wb[w]
+                    ab = b - a
+                    s = (x - a).dot(ab) / ab.norm_sqr()
+                    n = ti.Vector([-ab[1], ab[0]]).normalized()
+                    d = (x - a).dot(n)
+                    ad = ti.abs(d)
+                    if 0.0 <= s <= 1.0 and 1e-9 < ad < r0:
+                        q = r0 / ad
+                        f += D * (q**12 - q**4) / ad * (n if d > 0 else -n)
+            self.st.u[i] += dt * f
 
     @ti.kernel
     def wrap(self):

@@ -81,6 +81,9 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
           choices=("arithmetic", "harmonic")),
         P("viscous_dt_factor", 0.125, float, "-", "explicit viscous bound dt <= f rho h^2 / mu_max",
           lo=0.001, hi=100.0),
+        P("wall_model", "mirror", str, "-",
+          "walls: mirror particles (the paper) or repulsive (a Lennard-Jones boundary force, Monaghan "
+          "1994, without images: the foil of benchmarks.foils)", choices=("mirror", "repulsive")),
         P("wall_velocity", "paper", str, "-",
           "mirror velocity: paper ((u_wall.n) n: zero on fixed walls), no_slip (2 u_wall - u_f) or "
           "free_slip (u_f reflected)", choices=("paper", "no_slip", "free_slip")),

@@ -92,8 +92,8 @@ class NeighbourSearch:
         xi = self.st.x[i]
         cx, cy = self.cell_xy(xi)
         cnt = 0
-        for dj in ti.static(range(-1, 2)):
-            for di in ti.static(range(-1, 2)):
+        for dj in range(-1, 2):
+            for di in range(-1, 2):
                 ccx, ccy = cx + di, cy + dj
                 if 0 <= ccx < self.nx and 0 <= ccy < self.ny:
                     c = ccy * self.nx + ccx
@@ -132,8 +132,8 @@ class NeighbourSearch:
             hi_ = self.tab.h_tab[li]
             cx, cy = self.cell_xy(xi)
             k = 0
-            for dj in ti.static(range(-1, 2)):
-                for di in ti.static(range(-1, 2)):
+            for dj in range(-1, 2):
+                for di in range(-1, 2):
                     ccx, ccy = cx + di, cy + dj
                     if 0 <= ccx < self.nx and 0 <= ccy < self.ny:
                         c = ccy * self.nx + ccx

@@ -108,3 +108,22 @@ def test_particle_inside_a_bar_is_put_back_outside():
     xn = st.x.to_numpy()[0]
     assert np.linalg.norm(xn) == pytest.approx(0.008, abs=1e-6)
     assert st.u.to_numpy()[0][0] >= 0.0  # the inward normal velocity is removed
+
+
+def test_repulsive_wall_foil_pushes_out_and_makes_no_images():
+    """wall_model = repulsive (the foil of benchmarks.foils): no mirror images of straight walls;
+    a particle closer than r0 is pushed away along the normal, one farther is left alone."""
+    dx = 0.002
+    x = np.array([[0.05, 0.3 * dx], [0.06, 0.8 * dx]], np.float32)
+    st = ParticleState(len(x), 64)
+    st.load(x)
+    b = Boundary(st, [Wall((0.0, 0.0), (0.1, 0.0), "floor")], 0.01, "no_slip", 1000.0, (0.0, -9.81),
+                 mirror_walls=False)
+    b.set_time(0.0)
+    assert b.build() == 0 and st.n_img[None] == 0
+    D, r0 = 5 * 9.81 * 0.1, 0.5 * dx
+    b.repulse(1e-4, D, r0)
+    u = st.u.to_numpy()[:2]
+    q = r0 / (0.3 * dx)
+    assert u[0, 0] == 0.0 and u[0, 1] == pytest.approx(1e-4 * D * (q**12 - q**4) / (0.3 * dx), rel=1e-4)
+    assert np.all(u[1] == 0.0)

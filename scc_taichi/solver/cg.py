@@ -274,7 +274,6 @@ class CG:
             # ratio true / split residual, refreshed at every true-residual check
             kappa = ti.sqrt(rr) / ti.max(ti.sqrt(hh), 1e-30)
             rh = hh
-            exact = 1
             while it < max_iter and res > tol:
                 # S q: t = (D~+U)^-1 D~^1/2 q ; z = (D~+L)^-1 (D~^1/2 q + (D - 2 D~) t) ; S q = D~^1/2 (t + z)
                 for ii in range(self.n):
@@ -289,28 +288,27 @@ class CG:
                     sq_ = self.sq[i] * (ti_ + zi)
                     self.Aq[i] = sq_
                     qSq += self.q[i].dot(sq_)
-                if qSq <= 0.0:
-                    break
-                a = rh / qSq
-                rh_new = 0.0
-                for i in range(self.n):
-                    self.dy[i] += a * self.q[i]
-                    self.r[i] -= a * self.Aq[i]
-                    rh_new += self.r[i].norm_sqr()
-                it += 1
+                broke = qSq <= 0.0  # breakdown: stop, with the true residual of where it got to
+                rh_new = rh
+                if not broke:
+                    a = rh / qSq
+                    rh_new = 0.0
+                    for i in range(self.n):
+                        self.dy[i] += a * self.q[i]
+                        self.r[i] -= a * self.Aq[i]
+                        rh_new += self.r[i].norm_sqr()
+                    it += 1
                 res = kappa * ti.sqrt(rh_new) / bnorm
-                exact = 0
-                if res <= tol or it >= max_iter:
+                if res <= tol or it >= max_iter or broke:  # one call site: the kernel stays small
                     true_r = self._true_residual_norm()
                     kappa = true_r / ti.max(ti.sqrt(rh_new), 1e-30)
                     res = true_r / bnorm
-                    exact = 1
+                if broke:
+                    break
                 beta = rh_new / rh
                 rh = rh_new
                 for i in range(self.n):
                     self.q[i] = self.r[i] + beta * self.q[i]
-            if not exact:  # left on a breakdown: report the true residual
-                res = self._true_residual_norm() / bnorm
             # x = x0 + (D~ + U)^-1 D~^1/2 dy
             for i in range(self.n):
                 self.z[i] = self.sq[i] * self.dy[i]

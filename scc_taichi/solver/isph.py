@@ -85,7 +85,11 @@ class ISPH:
         self.bounds = (xmin - m, xmax + m, ymin - m, ymax + m)
         self.nbrs = NeighbourSearch(st, self.table, self.bounds, width, self.n_min, num.dynamic_h, self.V)
         self.bnd = Boundary(st, scene.walls, self.R, num.wall_velocity, self.rho, self.g,
-                            scene.periodic_x, scene.circles)
+                            scene.periodic_x, scene.circles, mirror_walls=num.wall_model == "mirror")
+        # repulsive-wall foil: D = 5 g H (Monaghan 1994; H the fluid's height), r0 = dx / 2 (the
+        # fluid's first layer stands dx / 2 off a wall)
+        H = float(np.ptp(scene.fluid[:, 1])) + self.dx
+        self.repulsion = (5.0 * float(np.linalg.norm(self.g)) * H, 0.5 * self.dx)
         self.cg_p = CG(st, self.nbrs, 1)
         self.cg_u = CG(st, self.nbrs, 2) if num.viscous == "implicit" else None
         self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
@@ -353,6 +357,8 @@ class ISPH:
             self.bnd.images_pressure()
             self._pressure_accel(0.0, corrected)
         self._body_force(dt, float(self.g[0]), float(self.g[1]), 1 if incremental else 0)
+        if num.wall_model == "repulsive":
+            self.bnd.repulse(dt, *self.repulsion)
         self.bnd.images_velocity(shift)
         # --- 2. viscous stress (Cross model) --------------------------------------------------------
         if not implicit:
