@@ -101,7 +101,8 @@ def convergence(rows):
 
 def presets(rows):
     """The cheapest run whose final spread is within 5 % and within 2 % of the analytic value."""
-    done = [r for r in rows if r.get("err_analytic") is not None and r["series"] != "viscous"]
+    done = [r for r in rows if r.get("err_analytic") is not None and r["series"] != "viscous"
+            and r["status"] in ("rest", "t_end")]
     out = {}
     for lim in (0.05, 0.02):
         ok = [r for r in done if abs(r["err_analytic"]) <= lim]
@@ -120,8 +121,11 @@ def plot(rows, path):
     fig, ax = plt.subplots(figsize=(8, 5))
     res = sorted((r for r in rows if r["series"] == "resolution" and r.get("wall_s")), key=lambda r: -r["dx_mm"])
     ax.plot([r["wall_s"] for r in res], [100 * abs(r["err_analytic"]) for r in res], "k-o", label="resolution (default method)")
+    def tag(r, text):
+        return text + (f" (blew up at {r['t_end_s']:.1f} s)" if r["status"] == "failed" else "")
+
     for r in res:
-        ax.annotate(f"{r['dx_mm']:g} mm", (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
+        ax.annotate(tag(r, f"{r['dx_mm']:g} mm"), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                     xytext=(5, 4), fontsize=8)
     markers = dict(kernel="s", smoothing="^", velocity_gradient="v", mu0_ratio="D", ppe_tol="P", precision="*",
                    dt_max="<", rest="X")
@@ -131,12 +135,12 @@ def plot(rows, path):
             ax.scatter([r["wall_s"] for r in pts], [100 * abs(r["err_analytic"]) for r in pts], marker=m, s=55,
                        label=f"{name} (at {BASE_DX:g} mm)")
             for r in pts:
-                ax.annotate(r["label"], (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
+                ax.annotate(tag(r, r["label"]), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                             xytext=(5, -10), fontsize=7)
     ax.axhline(5, color="grey", ls="--", lw=0.8)
     ax.axhline(2, color="grey", ls=":", lw=0.8)
     ax.set_xscale("log")
-    ax.set_xlabel("wall time to rest [s] (2-core CPU)")
+    ax.set_xlabel("wall time to rest (or to the blow-up) [s], 2-core CPU")
     ax.set_ylabel("|final spread - 2D analytic| / analytic [%]")
     ax.set_title("Slump (Table 1 mix): accuracy against speed")
     ax.grid(alpha=0.3, which="both")
