@@ -151,15 +151,8 @@ class CG:
         return self.D[i] @ v[i] - self.lower_sum(i, v) - self.upper_sum(i, v)
 
     @ti.func
-    def dot(self, a: ti.template(), c: ti.template()):
-        s = 0.0
-        for i in range(self.n):
-            s += a[i].dot(c[i])
-        return s
-
-    # ------------------------------------------------------------------ Jacobi / plain CG (serial)
-    @ti.kernel
-    def _solve_jacobi(self, kind: ti.template(), tol: float, max_iter: ti.i32) -> ti.i32:
+    def _initial_residual(self, out: ti.template()):
+        """x and b zeroed on the Dirichlet rows, out = b - M x; returns (||b||, ||out||^2)."""
         bb = 0.0
         rr = 0.0
         ti.loop_config(serialize=True)  # fixed order: runs are reproducible
@@ -169,10 +162,15 @@ class CG:
                 self.b[i] = ti.zero(self.b[i])
         ti.loop_config(serialize=True)
         for i in range(self.n):
-            self.r[i] = self.b[i] - self.apply(i, self.x)
+            out[i] = self.b[i] - self.apply(i, self.x)
             bb += self.b[i].norm_sqr()
-            rr += self.r[i].norm_sqr()
-        bnorm = ti.sqrt(bb)
+            rr += out[i].norm_sqr()
+        return ti.sqrt(bb), rr
+
+    # ------------------------------------------------------------------ Jacobi / plain CG (serial)
+    @ti.kernel
+    def _solve_jacobi(self, kind: ti.template(), tol: float, max_iter: ti.i32) -> ti.i32:
+        bnorm, rr = self._initial_residual(self.r)
         res = 0.0
         if bnorm > 0.0:
             res = ti.sqrt(rr) / bnorm
@@ -246,19 +244,7 @@ class CG:
     def _solve_ssor(self, tol: float, max_iter: ti.i32) -> ti.i32:
         # r0 = b - M x0 (in Aq); split residual r^ = D~^1/2 (D~ + L)^-1 r0 (in r); q: search direction;
         # Aq: S q; dy: the sum of the steps in y; x stays x0 until x += (D~ + U)^-1 D~^1/2 dy at the end
-        bb = 0.0
-        rr = 0.0
-        ti.loop_config(serialize=True)  # fixed order: runs are reproducible
-        for i in range(self.n):
-            if self.fixed[i]:
-                self.x[i] = ti.zero(self.x[i])
-                self.b[i] = ti.zero(self.b[i])
-        ti.loop_config(serialize=True)
-        for i in range(self.n):
-            self.Aq[i] = self.b[i] - self.apply(i, self.x)
-            bb += self.b[i].norm_sqr()
-            rr += self.Aq[i].norm_sqr()
-        bnorm = ti.sqrt(bb)
+        bnorm, rr = self._initial_residual(self.Aq)
         res = 0.0
         if bnorm > 0.0:
             res = ti.sqrt(rr) / bnorm
