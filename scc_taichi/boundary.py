@@ -340,7 +340,7 @@ class Boundary:
                     a, b = self.wa[w], self.wb[w]
                     ab = b - a
                     s = (x - a).dot(ab) / ab.norm_sqr()
-                    n = ti.Vector([-ab[1], ab[0]]).normalized()
+                    n = self.normal(w)
                     d = (x - a).dot(n)
                     ad = ti.abs(d)
                     if 0.0 <= s <= 1.0 and 1e-9 < ad < r0:

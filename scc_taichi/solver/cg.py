@@ -152,7 +152,7 @@ class CG:
 
     @ti.func
     def _initial_residual(self, out: ti.template()):
-        """x and b zeroed on the Dirichlet rows, out = b - M x; returns (||b||, ||out||^2)."""
+        """x and b zeroed on the Dirichlet rows, out = b - M x; returns (||b||, ||out||^2, ||out|| / ||b||)."""
         bb = 0.0
         rr = 0.0
         ti.loop_config(serialize=True)  # fixed order: runs are reproducible
@@ -165,15 +165,16 @@ class CG:
             out[i] = self.b[i] - self.apply(i, self.x)
             bb += self.b[i].norm_sqr()
             rr += out[i].norm_sqr()
-        return ti.sqrt(bb), rr
+        bnorm = ti.sqrt(bb)
+        res = 0.0
+        if bnorm > 0.0:
+            res = ti.sqrt(rr) / bnorm
+        return bnorm, rr, res
 
     # ------------------------------------------------------------------ Jacobi / plain CG (serial)
     @ti.kernel
     def _solve_jacobi(self, kind: ti.template(), tol: float, max_iter: ti.i32) -> ti.i32:
-        bnorm, rr = self._initial_residual(self.r)
-        res = 0.0
-        if bnorm > 0.0:
-            res = ti.sqrt(rr) / bnorm
+        bnorm, rr, res = self._initial_residual(self.r)
         it = 0
         if res > tol:
             rz = 0.0
@@ -244,10 +245,7 @@ class CG:
     def _solve_ssor(self, tol: float, max_iter: ti.i32) -> ti.i32:
         # r0 = b - M x0 (in Aq); split residual r^ = D~^1/2 (D~ + L)^-1 r0 (in r); q: search direction;
         # Aq: S q; dy: the sum of the steps in y; x stays x0 until x += (D~ + U)^-1 D~^1/2 dy at the end
-        bnorm, rr = self._initial_residual(self.Aq)
-        res = 0.0
-        if bnorm > 0.0:
-            res = ti.sqrt(rr) / bnorm
+        bnorm, rr, res = self._initial_residual(self.Aq)
         it = 0
         if res > tol:
             self._forward(self.Aq, self.z)

@@ -346,13 +346,14 @@ class ISPH:
         # --- 1. body force --------------------------------------------------------------------------
         incremental = num.projection == "incremental"
         corrected = 1 if num.pressure_gradient == "corrected" else 0
+        grad_u_corrected = 1 if num.velocity_gradient == "corrected" else 0
         shift = 0.0 if incremental else dt  # see Boundary.images_velocity
         implicit = self.cg_u is not None
         if implicit:
             # mu_eff of the implicit step is lagged: from u^n, the last divergence-free velocity.
             # (From u* it would see the whole increment dt g as shear against a no-slip wall.)
             self.bnd.images_velocity(0.0)
-            self._viscosity(1 if num.velocity_gradient == "corrected" else 0)
+            self._viscosity(grad_u_corrected)
         if incremental:
             self.bnd.images_pressure()
             self._pressure_accel(0.0, corrected)
@@ -362,7 +363,7 @@ class ISPH:
         self.bnd.images_velocity(shift)
         # --- 2. viscous stress (Cross model) --------------------------------------------------------
         if not implicit:
-            self._viscosity(1 if num.velocity_gradient == "corrected" else 0)  # the paper: gammadot and mu_eff from u*
+            self._viscosity(grad_u_corrected)  # the paper: gammadot and mu_eff from u*
         self.bnd.images_copy_scalars()
         visc_it, visc_res = 0, 0.0
         if implicit:
