@@ -10,6 +10,8 @@ process (so f32/f64 can differ), frames off, with the settings of its series cha
 - at dx = 4 mm, one change each from the default: kernel (cubic, Wendland), fixed smoothing
   length, plain velocity gradient, mu_0/mu_p = 10 and 100, PPE tolerance 1e-3, 1e-4, 1e-6, f64,
   dt_max 5, 10 and 50 ms (default 20), and no at-rest stop (60 s: how much the spread still creeps after the default stop);
+- band: the default 2 mm run again with one numerical setting perturbed (PPE tolerance 1e-6, dt_max 10 ms,
+  f64): how far single runs of the default resolution scatter;
 - explicit against implicit viscosity: the explicit step's bound (0.125 rho h^2 / mu_0, about
   3e-7 s at mu_0 = 1000 mu_p) makes a run to rest take tens of millions of steps, so this pair
   runs at dx = 5.6 mm, mu_0 = 10 mu_p, for the first second, and compares the spread at 1 s.
@@ -34,6 +36,8 @@ BASE_DX = 4.0
 
 SERIES = {
     "resolution": [(f"dx {d:g} mm", d, []) for d in (8.0, 5.6, 4.0, 2.8, 2.0)],
+    "band": [("2 mm, ppe_tol 1e-6", 2.0, ["numerics.ppe_tol=1e-6"]), ("2 mm, dt_max 10 ms", 2.0, ["numerics.dt_max=0.01"]),
+             ("2 mm, f64", 2.0, ["numerics.precision=f64"])],
     "kernel": [("cubic", BASE_DX, ["numerics.kernel=cubic"]), ("wendland", BASE_DX, ["numerics.kernel=wendland"])],
     "smoothing": [("fixed h", BASE_DX, ["numerics.dynamic_h=false"])],
     "velocity_gradient": [("plain grad u", BASE_DX, ["numerics.velocity_gradient=plain"])],
@@ -128,12 +132,12 @@ def plot(rows, path):
         ax.annotate(tag(r, f"{r['dx_mm']:g} mm"), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                     xytext=(5, 4), fontsize=8)
     markers = dict(kernel="s", smoothing="^", velocity_gradient="v", mu0_ratio="D", ppe_tol="P", precision="*",
-                   dt_max="<", rest="X")
+                   dt_max="<", rest="X", band="o")
     for name, m in markers.items():
         pts = [r for r in rows if r["series"] == name and r.get("wall_s")]
         if pts:
             ax.scatter([r["wall_s"] for r in pts], [100 * abs(r["err_analytic"]) for r in pts], marker=m, s=55,
-                       label=f"{name} (at {BASE_DX:g} mm)")
+                       label=f"{name} (at {2.0 if name == 'band' else BASE_DX:g} mm)")
             for r in pts:
                 ax.annotate(tag(r, r["label"]), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                             xytext=(5, -10), fontsize=7)

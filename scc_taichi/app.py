@@ -68,6 +68,20 @@ class _Signals:
         return False
 
 
+NU_AT_REST_MIN = 1e-3  # m^2/s: below it a resting free surface is not stable (benchmarks.projection_modes)
+
+
+def low_viscosity_notice(cfg) -> str:
+    """One line for a Newtonian liquid thin enough that a free surface at rest goes unstable."""
+    m = cfg.material
+    nu = m.plastic_viscosity / m.density
+    if m.yield_stress > 0 or nu >= NU_AT_REST_MIN:
+        return ""
+    return (f"notice: nu = mu_p / rho = {nu:.2g} m^2/s is below {NU_AT_REST_MIN:g} m^2/s: where this liquid "
+            f"comes to rest under a free surface, a pressure mode of the row below the surface grows each step and "
+            f"stops the run after about 1-3 s (README, 'Stability'); moving flows are not affected before that")
+
+
 def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | None = None) -> RunResult:
     """Run a config into a new folder under ``out_root`` or, with ``resume_dir``, go on from the
     checkpoint in that folder (written every ``run.checkpoint_interval`` simulated seconds, and on
@@ -89,6 +103,9 @@ def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | Non
         resolved["derived"] = sim.describe()
         io.write_json(run_dir / "config.json", resolved)
     log(f"scc-taichi: {cfg.scene_type}, {sim.state.n_fluid} particles, dx = {cfg.numerics.dx * 1e3:g} mm -> {run_dir}")
+    note = low_viscosity_notice(cfg)
+    if note:
+        log(note)
 
     mets = metrics.for_scene(cfg, scene, sim)
     renderer = None

@@ -230,7 +230,10 @@ class DamBreakMetrics(Metrics):
     columns = Metrics.columns[:2] + ["front", "front_over_a", "T_star"] + Metrics.columns[2:]
 
     def front(self, x):
-        return float(x[:, 0].max() + 0.5 * self.dx)
+        """The right edge of the body of water on the floor (:func:`contiguous_extent`: a droplet
+        thrown ahead, or a single particle running along the floor, does not move it)."""
+        a = self.scene.info["column_width"]
+        return contiguous_extent(x, self.dx, 4.0 * self.dx, centre=0.5 * a)[1]
 
     def sample(self, snap, info):
         row = super().sample(snap, info)

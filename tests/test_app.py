@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import ROOT
+from conftest import ROOT, TABLE1, WATER, make_config
 
 PY = sys.executable
 
@@ -111,3 +111,16 @@ def test_gpu_request_starts_and_reports_without_cuda(tmp_path):
     if not os.path.exists("/dev/nvidia0"):  # no NVIDIA device: the run says so and goes on on the CPU
         assert "no CUDA GPU is available here; running on the CPU" in r.stdout
     assert (next(tmp_path.iterdir()) / "summary.json").exists()
+
+
+def test_low_viscosity_liquids_get_a_notice():
+    """The resting-surface instability (benchmarks.projection_modes) is announced for thin
+    Newtonian liquids only: water yes; a 5 Pa s liquid and every yield-stress mix no."""
+    from scc_taichi.app import low_viscosity_notice
+
+    water = make_config({"type": "tank"}, WATER)
+    note = low_viscosity_notice(water)
+    assert note.startswith("notice: nu = mu_p / rho = 1e-06 m^2/s") and "\n" not in note
+    assert low_viscosity_notice(make_config({"type": "tank"}, dict(WATER, plastic_viscosity=5.0))) == ""
+    assert low_viscosity_notice(make_config({"type": "slump"}, TABLE1)) == ""
+    assert low_viscosity_notice(make_config({"type": "slump"}, dict(TABLE1, plastic_viscosity=0.01))) == ""

@@ -133,7 +133,9 @@ def dam_break(cfg) -> Scene:
     walls = [Wall((0.0, 0.0), (Lt, 0.0), name="floor"), Wall((0.0, 0.0), (0.0, Ht), name="left"),
              Wall((Lt, 0.0), (Lt, Ht), name="right")]
     rho, g = cfg.material.density, -cfg.gravity[1]
-    return Scene("dam_break", fluid, walls, (0.0, Lt, 0.0, Ht), (-0.01, Lt + 0.01, -0.01, Ht + 0.01),
+    # the surge runs up the end wall and sheds spray above it: the domain is taller than the tank
+    top = Ht + 2.0 * hgt
+    return Scene("dam_break", fluid, walls, (0.0, Lt, 0.0, top), (-0.01, Lt + 0.01, -0.01, Ht + hgt),
                  pressure=hydrostatic(fluid, hgt, rho, g), info={"column_width": a, "column_height": hgt})
 
 

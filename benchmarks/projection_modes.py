@@ -1,0 +1,196 @@
+"""Why a resting water column blows up: the spectrum of the projection, and the viscosity it takes.
+
+    python -m benchmarks.projection_modes      # writes benchmarks/results/projection_modes.json
+
+1. Operators. On the 4 mm water column at rest in its tank (25 x 25 particles, the lattice of
+   t = 0), the solver's own neighbour table gives the three operators of the projection as
+   matrices (numpy, homogeneous parts: images carry their source's pressure and A u_src):
+   D (divergence, the PPE's source), A (the Shao-Lo Laplacian, the PPE's matrix, free-surface
+   rows Dirichlet) and G (the pressure gradient: corrected = the default, plain difference, or
+   symmetric = the paper's). With s = dt p, one incremental step at fixed positions is the linear
+   map  u* = u - G s,  ds = -A^-1 D u*,  u' = u* - G ds,  s' = s + ds.  It is stable only if the
+   eigenvalues lambda of K = -A^-1 D G lie in [0, 2): a mode with lambda < 0 grows by about
+   1 + sqrt(|lambda|) per step, whatever dt. (The paper's non-incremental form, u' = (I + G A^-1 D) u,
+   grows by 1 - lambda.) Reported per gradient form: the range of lambda, the spectral radius of
+   both maps, and where the worst mode lives.
+2. The same three forms in the solver with the particles held in place (positions put back after
+   every step, no shifting): growth of the largest speed per step over 240 steps.
+3. The column at rest for 10 s (the full solver, default numerics) against the fluid's viscosity:
+   water (1 mPa s) to the Table 1 mix. Blow-up time, or the largest speed of the last 5 s.
+"""
+import math
+import sys
+import time
+
+import numpy as np
+
+from ._common import machine, table, write
+
+SCENE = {"type": "tank", "width": 0.1, "fluid_height": 0.1, "wall_height": 0.12}
+WATER = {"density": 1000.0, "plastic_viscosity": 1e-3, "yield_stress": 0.0}
+
+
+def _sim(material=None, numerics=None):
+    from scc_taichi import config, scenes
+    from scc_taichi.solver import ISPH
+
+    cfg = config.from_dict({"scene": SCENE, "material": material or WATER,
+                            "numerics": {"dx": 0.004, **(numerics or {})}})
+    return ISPH(cfg, scenes.build(cfg))
+
+
+def operators(sim, gradient: str):
+    """D [nf x 2nf], G [2nf x nf], A [nf x nf] and the free-surface mask at the current positions."""
+    num = sim.cfg.numerics
+    sim.bnd.set_time(sim.t)
+    sim.bnd.build()
+    sim.nbrs.build(num.free_surface_div_r)
+    st, nb = sim.state, sim.nbrs
+    nf = st.n_fluid
+    nn, nbr, gw, F = nb.nn.to_numpy(), nb.nbr.to_numpy(), nb.gw.to_numpy(), nb.F.to_numpy()
+    Lc, src, Arule = nb.Lc.to_numpy(), st.src.to_numpy(), st.A.to_numpy()
+    fs = st.fs.to_numpy().astype(bool)
+    V, rho, m = sim.V, sim.rho, sim.mass
+    D = np.zeros((nf, 2 * nf))
+    G = np.zeros((2 * nf, nf))
+    A = np.zeros((nf, nf))
+    for i in range(nf):
+        gp = np.zeros((2, nf))
+        for k in range(nn[i]):
+            j = nbr[i, k]
+            s, g = src[j], gw[i, k]
+            Aj = np.eye(2) if j < nf else Arule[j]
+            D[i, 2 * i:2 * i + 2] -= V * g            # div_i = -V sum (u_i - u_j) . gW_ij
+            D[i, 2 * s:2 * s + 2] += V * (g @ Aj)
+            w = -2.0 * m * F[i, k] / rho**2           # (A p)_i = sum w (p_i - p_j)
+            A[i, i] += w
+            A[i, s] -= w
+            if gradient == "symmetric":
+                gp[:, s] += (m / rho**2) * g
+                gp[:, i] += (m / rho**2) * g
+            else:
+                gp[:, s] += (V / rho) * g
+                gp[:, i] -= (V / rho) * g
+        G[2 * i:2 * i + 2] = Lc[i] @ gp if gradient == "corrected" else gp
+    return D, G, A, fs
+
+
+def spectrum(D, G, A, fs):
+    I = ~fs
+    nf, ni = len(fs), int(I.sum())
+    AiD = np.linalg.solve(A[np.ix_(I, I)], D[I])
+    K = -AiD @ G[:, I]
+    lam, vec = np.linalg.eig(K)
+    Ms = np.hstack([-AiD, np.eye(ni) - K])                                   # s' = (I - K) s - A^-1 D u
+    Mu = np.hstack([np.eye(2 * nf), np.zeros((2 * nf, ni))]) - G[:, I] @ Ms  # u' = u - G s'
+    rho_inc = float(np.abs(np.linalg.eigvals(np.vstack([Mu, Ms]))).max())
+    rho_paper = float(np.abs(np.linalg.eigvals(np.eye(2 * nf) + G[:, I] @ AiD)).max())
+    worst = int(np.argmin(lam.real))
+    return {"lambda_min": float(lam.real.min()), "lambda_max": float(lam.real.max()),
+            "modes_lambda_below_0": int((lam.real < -1e-9).sum()),
+            "growth_per_step_incremental": rho_inc, "growth_per_step_paper": rho_paper}, np.abs(vec[:, worst]), I
+
+
+def part1():
+    from scc_taichi import runtime
+
+    runtime.init("cpu", "f64")
+    sim = _sim()
+    x = sim.state.x.to_numpy()[:sim.state.n_fluid]
+    rows = []
+    for grad in ("corrected", "plain", "symmetric"):
+        D, G, A, fs = operators(sim, grad)
+        r, v, I = spectrum(D, G, A, fs)
+        xi = x[I]
+        top = np.argsort(-v)[:6]
+        y_top = float(x[fs, 1].max())
+        r.update(gradient=grad, worst_mode_depth_dx=float(np.median((y_top - xi[top, 1]) / sim.dx)),
+                 worst_mode_x_mm=[round(float(1e3 * xi[t, 0]), 1) for t in top])
+        rows.append(r)
+    # the consistency the symmetric form gives up: max |G p - g| / g for the hydrostatic p, over the
+    # particles farther than the support radius from the walls (the matrices leave out the images'
+    # hydrostatic offsets), free-surface rows included
+    far = (x[:, 0] > sim.R) & (x[:, 0] < 0.1 - sim.R) & (x[:, 1] > sim.R)
+    for r in rows:
+        D, G, A, fs = operators(sim, r["gradient"])
+        p = 1000.0 * 9.81 * (x[fs, 1].max() - x[:, 1])
+        a = (G @ p).reshape(-1, 2)
+        r["hydrostatic_error_over_g"] = float(np.abs(a[far, 1] + 9.81).max() / 9.81)
+    return rows
+
+
+def part2():
+    from scc_taichi import runtime
+
+    runtime.init("cpu", "f32")
+    rows = []
+    for grad in ("corrected", "symmetric"):
+        sim = _sim(numerics={"pressure_gradient": grad, "shifting": "none", "sort_every": 100000})
+        x0 = sim.state.x.to_numpy()
+        speeds = []
+        failure = ""
+        try:
+            for _ in range(240):
+                speeds.append(sim.step().max_speed)
+                sim.state.x.from_numpy(x0)   # positions held
+        except Exception as e:  # noqa: BLE001 - the run's end is the result
+            failure = str(e)[:160]
+        sp = np.array(speeds)
+        n = len(sp)
+        g = float((sp[-1] / sp[n // 2]) ** (1.0 / (n - 1 - n // 2))) if n > 20 and sp[n // 2] > 0 else float("nan")
+        rows.append({"gradient": grad, "steps": n, "max_speed_first_step": float(sp[0]) if n else float("nan"),
+                     "max_speed_end": float(sp[-1]) if n else float("nan"),
+                     "growth_per_step_second_half": g, "failure": failure})
+    return rows
+
+
+def part3():
+    from scc_taichi import runtime
+    from scc_taichi.solver import SolverError
+
+    runtime.init("cpu", "f32")
+    cases = [("water", WATER), ("10 mPa s", {**WATER, "plastic_viscosity": 0.01}),
+             ("50 mPa s", {**WATER, "plastic_viscosity": 0.05}), ("0.2 Pa s", {**WATER, "plastic_viscosity": 0.2}),
+             ("1 Pa s", {**WATER, "plastic_viscosity": 1.0}), ("5 Pa s", {**WATER, "plastic_viscosity": 5.0}),
+             ("Table 1 mix", {"density": 2380.0, "plastic_viscosity": 48.4, "yield_stress": 56.3})]
+    rows = []
+    for label, mat in cases:
+        sim = _sim(material=mat)
+        t0 = time.perf_counter()
+        late = 0.0
+        failure = ""
+        try:
+            while sim.t < 10.0:
+                info = sim.step()
+                if sim.t > 5.0:
+                    late = max(late, info.max_speed)
+        except SolverError as e:
+            failure = str(e)[:160]
+        rows.append({"fluid": label, "nu_m2_s": mat["plastic_viscosity"] / mat["density"], "t_reached_s": sim.t,
+                     "steps": sim.step_count, "blew_up": bool(failure),
+                     "max_speed_last_5s": late if not failure else float("nan"),
+                     "wall_s": time.perf_counter() - t0, "failure": failure})
+    return rows
+
+
+def main(argv=None):
+    t0 = time.perf_counter()
+    p1 = part1()
+    print("1. projection spectrum at fixed positions (4 mm resting water column, 600 interior particles)")
+    print(table(p1, ["gradient", "lambda_min", "lambda_max", "modes_lambda_below_0", "growth_per_step_incremental",
+                     "growth_per_step_paper", "worst_mode_depth_dx", "hydrostatic_error_over_g"]))
+    print("   worst mode (corrected), x of its largest entries [mm]:", p1[0]["worst_mode_x_mm"])
+    p2 = part2()
+    print("2. the solver with the particles held in place")
+    print(table(p2, ["gradient", "steps", "max_speed_first_step", "max_speed_end", "growth_per_step_second_half",
+                     "failure"]))
+    p3 = part3()
+    print("3. resting column, 10 s, default numerics, against viscosity")
+    print(table(p3, ["fluid", "nu_m2_s", "t_reached_s", "steps", "blew_up", "max_speed_last_5s", "wall_s"]))
+    path = write("projection_modes", {"machine": machine(), "spectrum": p1, "held_in_place": p2, "viscosity": p3,
+                                      "wall_s": time.perf_counter() - t0})
+    print(f"written: {path}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
