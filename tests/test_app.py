@@ -121,6 +121,9 @@ def test_low_viscosity_liquids_get_a_notice():
     water = make_config({"type": "tank"}, WATER)
     note = low_viscosity_notice(water)
     assert note.startswith("notice: nu = mu_p / rho = 1e-06 m^2/s") and "\n" not in note
+    assert "pressure_gradient = symmetric" in note  # the default (corrected) gradient: say what runs
+    sym = low_viscosity_notice(make_config({"type": "tank"}, WATER, {"pressure_gradient": "symmetric"}))
+    assert "at rest is not held" in sym and "\n" not in sym
     assert low_viscosity_notice(make_config({"type": "tank"}, dict(WATER, plastic_viscosity=5.0))) == ""
     assert low_viscosity_notice(make_config({"type": "slump"}, TABLE1)) == ""
     assert low_viscosity_notice(make_config({"type": "slump"}, dict(TABLE1, plastic_viscosity=0.01))) == ""
