@@ -10,8 +10,8 @@ process (so f32/f64 can differ), frames off, with the settings of its series cha
 - at dx = 4 mm, one change each from the default: kernel (cubic, Wendland), fixed smoothing
   length, plain velocity gradient, mu_0/mu_p = 10 and 100, PPE tolerance 1e-3, 1e-4, 1e-6, f64,
   dt_max 5, 10 and 50 ms (default 20), and no at-rest stop (60 s: how much the spread still creeps after the default stop);
-- band: the default 2 mm run again with one numerical setting perturbed (PPE tolerance 1e-6, dt_max 10 ms,
-  f64): how far single runs of the default resolution scatter;
+- band, band_2.8: the default 2 mm and 2.8 mm runs again with one numerical setting perturbed (PPE
+  tolerance 1e-6, dt_max 10 ms, f64): how far single runs scatter at these resolutions;
 - explicit against implicit viscosity: the explicit step's bound (0.125 rho h^2 / mu_0, about
   3e-7 s at mu_0 = 1000 mu_p) makes a run to rest take tens of millions of steps, so this pair
   runs at dx = 5.6 mm, mu_0 = 10 mu_p, for the first second, and compares the spread at 1 s.
@@ -38,6 +38,8 @@ SERIES = {
     "resolution": [(f"dx {d:g} mm", d, []) for d in (8.0, 5.6, 4.0, 2.8, 2.0)],
     "band": [("2 mm, ppe_tol 1e-6", 2.0, ["numerics.ppe_tol=1e-6"]), ("2 mm, dt_max 10 ms", 2.0, ["numerics.dt_max=0.01"]),
              ("2 mm, f64", 2.0, ["numerics.precision=f64"])],
+    "band_2.8": [("2.8 mm, ppe_tol 1e-6", 2.8, ["numerics.ppe_tol=1e-6"]),
+                 ("2.8 mm, dt_max 10 ms", 2.8, ["numerics.dt_max=0.01"]), ("2.8 mm, f64", 2.8, ["numerics.precision=f64"])],
     "kernel": [("cubic", BASE_DX, ["numerics.kernel=cubic"]), ("wendland", BASE_DX, ["numerics.kernel=wendland"])],
     "smoothing": [("fixed h", BASE_DX, ["numerics.dynamic_h=false"])],
     "velocity_gradient": [("plain grad u", BASE_DX, ["numerics.velocity_gradient=plain"])],
@@ -103,14 +105,32 @@ def convergence(rows):
     return out
 
 
+# the runs at BASE_DX that change a numerical setting only towards more accuracy (tighter PPE,
+# f64, smaller dt_max): with the default run, the band of single-run results at that dx
+BAND_AT_BASE = {"ppe_tol 1e-06", "f64", "dt_max 0.005 s", "dt_max 0.01 s"}
+
+
 def presets(rows):
-    """The cheapest run whose final spread is within 5 % and within 2 % of the analytic value."""
+    """The cheapest run whose final spread is within 5 % and within 2 % of the analytic value: over
+    every series ("any_..."), and over the default method only (the resolution series), where a
+    preset is a resolution whose band (the default run with the band series at 2 mm, with
+    BAND_AT_BASE at 4 mm) lies inside the limit. A single run of a one-off setting inside a limit can be the scatter, not a preset."""
     done = [r for r in rows if r.get("err_analytic") is not None and r["series"] != "viscous"
             and r["status"] in ("rest", "t_end")]
     out = {}
     for lim in (0.05, 0.02):
         ok = [r for r in done if abs(r["err_analytic"]) <= lim]
-        out[f"within_{int(lim * 100)}pct"] = min(ok, key=lambda r: r["wall_s"]) if ok else None
+        out[f"any_within_{int(lim * 100)}pct"] = min(ok, key=lambda r: r["wall_s"]) if ok else None
+        res = []
+        for r in done:
+            if r["series"] != "resolution":
+                continue
+            band = [b for b in done if (b["series"].startswith("band") and b["dx_mm"] == r["dx_mm"])
+                    or (r["dx_mm"] == BASE_DX and b["label"] in BAND_AT_BASE)] + [r]
+            if all(abs(b["err_analytic"]) <= lim for b in band):
+                res.append(dict(r, band_runs=len(band), band_err=[min(b["err_analytic"] for b in band),
+                                                                   max(b["err_analytic"] for b in band)]))
+        out[f"within_{int(lim * 100)}pct"] = min(res, key=lambda r: r["wall_s"]) if res else None
     return out
 
 
@@ -132,12 +152,12 @@ def plot(rows, path):
         ax.annotate(tag(r, f"{r['dx_mm']:g} mm"), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                     xytext=(5, 4), fontsize=8)
     markers = dict(kernel="s", smoothing="^", velocity_gradient="v", mu0_ratio="D", ppe_tol="P", precision="*",
-                   dt_max="<", rest="X", band="o")
+                   dt_max="<", rest="X", band="o", **{"band_2.8": "h"})
     for name, m in markers.items():
         pts = [r for r in rows if r["series"] == name and r.get("wall_s")]
         if pts:
             ax.scatter([r["wall_s"] for r in pts], [100 * abs(r["err_analytic"]) for r in pts], marker=m, s=55,
-                       label=f"{name} (at {2.0 if name == 'band' else BASE_DX:g} mm)")
+                       label=f"{name} (at {dict(band=2.0, **{'band_2.8': 2.8}).get(name, BASE_DX):g} mm)")
             for r in pts:
                 ax.annotate(tag(r, r["label"]), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                             xytext=(5, -10), fontsize=7)
@@ -184,7 +204,9 @@ def main(argv=None):
     print(table(rows, cols))
     print("convergence:", conv)
     for k, v in pre.items():
-        print(f"cheapest {k}: " + (f"{v['label']} ({v['series']}), {v['wall_s']:.0f} s, {v['err_analytic']:+.2%}" if v else "none"))
+        print(f"cheapest {k}: " + (f"{v['label']} ({v['series']}), {v['wall_s']:.0f} s, {v['err_analytic']:+.2%}"
+                                   + (f", band of {v['band_runs']} run(s) {v['band_err'][0]:+.2%} ... {v['band_err'][1]:+.2%}"
+                                      if "band_runs" in v else "") if v else "none"))
     with open(RESULTS / "accuracy.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols + ["settings", "message"], extrasaction="ignore")
         w.writeheader()
