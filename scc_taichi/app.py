@@ -77,13 +77,13 @@ def low_viscosity_notice(cfg) -> str:
     nu = m.plastic_viscosity / m.density
     if m.yield_stress > 0 or nu >= NU_AT_REST_MIN:
         return ""
-    head = f"notice: nu = mu_p / rho = {nu:.2g} m^2/s is below {NU_AT_REST_MIN:g} m^2/s, too thin to damp "
+    head = f"notice: nu = mu_p / rho = {nu:.2g} m^2/s is below {NU_AT_REST_MIN:g} m^2/s (README, 'Stability'): "
     if cfg.numerics.pressure_gradient == "corrected":
-        return head + ("the free-surface mode of the corrected pressure gradient (README, 'Stability'): expect a "
-                       "blow-up after a few hundred steps; flows run with numerics.pressure_gradient = symmetric and "
+        return head + ("too thin to damp the free-surface mode of the corrected pressure gradient, expect a blow-up "
+                       "after a few hundred steps; flows run with numerics.pressure_gradient = symmetric and "
                        "numerics.negative_pressure = clamp, as configs/dam_break.json does")
-    return head + ("the free-surface error of the symmetric pressure gradient (README, 'Stability'): flows run (the "
-                   "dam break is validated), but a free surface at rest is not held")
+    return head + ("with the symmetric pressure gradient flows run (the dam break is validated), but a free surface "
+                   "at rest is not held")
 
 
 def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | None = None) -> RunResult:

@@ -227,7 +227,8 @@ def field_ranges(cfg, scene) -> dict:
     rho = cfg.material.density
     g = math.hypot(*(scene.gravity or cfg.gravity))
     H = float(scene.fluid[:, 1].max() - scene.fluid[:, 1].min()) + cfg.numerics.dx
-    vref = max(0.05, 0.5 * math.sqrt(max(g, 1e-6) * H))
+    # a yield-stress mix moves at a fraction of sqrt(g H); a Newtonian liquid surges at up to 2 sqrt(g H)
+    vref = max(0.05, (0.5 if cfg.material.yield_stress > 0 else 2.0) * math.sqrt(max(g, 1e-6) * H))
     mu_p = cfg.material.plastic_viscosity
     mu0 = cfg.material.mu0_ratio * mu_p if cfg.material.yield_stress > 0 else mu_p * 10
     return {"velocity": (0.0, round(vref, 2)), "pressure": (0.0, rho * max(g, 1e-6) * H),
