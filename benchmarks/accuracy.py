@@ -157,7 +157,7 @@ def plot(rows, path):
         pts = [r for r in rows if r["series"] == name and r.get("wall_s")]
         if pts:
             ax.scatter([r["wall_s"] for r in pts], [100 * abs(r["err_analytic"]) for r in pts], marker=m, s=55,
-                       label=f"{name} (at {dict(band=2.0, **{'band_2.8': 2.8}).get(name, BASE_DX):g} mm)")
+                       label=f"{name} (at {pts[0]['dx_mm']:g} mm)")
             for r in pts:
                 ax.annotate(tag(r, r["label"]), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                             xytext=(5, -10), fontsize=7)

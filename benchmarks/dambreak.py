@@ -8,7 +8,6 @@ and, at 4 mm, with the scheme the slump uses (corrected gradient, negative press
 far each gets, and the front against the experiment (Fig. 3, n^2 = 2, a = 2.25 in; the values as
 digitised for PySPH's dam-break example).
 """
-import math
 import sys
 import time
 
@@ -16,7 +15,6 @@ import numpy as np
 
 from ._common import ROOT, machine, table, write
 
-MARTIN_MOYCE = [(0.832, 1.217), (1.219, 1.474), (1.997, 2.292), (2.547, 2.995), (3.345, 4.134)]
 CASES = [("config, dx 5 mm", ["numerics.dx=0.005"]), ("config, dx 4 mm", []), ("config, dx 2 mm", ["numerics.dx=0.002"]),
          ("slump scheme (corrected gradient, p < 0 kept), dx 4 mm",
           ["numerics.pressure_gradient=corrected", "numerics.negative_pressure=keep"])]
@@ -24,6 +22,7 @@ CASES = [("config, dx 5 mm", ["numerics.dx=0.005"]), ("config, dx 4 mm", []), ("
 
 def run_case(label, sets):
     from scc_taichi import config, metrics, scenes
+    from scc_taichi.metrics import MARTIN_MOYCE
     from scc_taichi.solver import ISPH, SolverError
 
     cfg = config.load(ROOT / "configs" / "dam_break.json", sets)
@@ -31,20 +30,20 @@ def run_case(label, sets):
     sim = ISPH(cfg, scene)
     mets = metrics.for_scene(cfg, scene, sim)
     a = cfg.scene.column_width
-    ts = math.sqrt(2 * 9.81 / a)
     T, Z = [0.0], [mets.front(sim.snapshot()["x"]) / a]
     failure = ""
     t0 = time.perf_counter()
     try:
         while sim.t < cfg.run.t_end:
-            sim.step()
-            T.append(sim.t * ts)
-            Z.append(mets.front(sim.snapshot()["x"]) / a)
+            info = sim.step()
+            s = mets.sample(sim.snapshot(), info)
+            T.append(s["T_star"])
+            Z.append(s["front_over_a"])
     except SolverError as e:
         failure = str(e)[:200]
     wall = time.perf_counter() - t0
     row = {"case": label, "particles": sim.state.n_fluid, "steps": sim.step_count, "t_reached_s": sim.t,
-           "T_reached": sim.t * ts, "status": "failed" if failure else "t_end", "wall_s": wall,
+           "T_reached": T[-1], "status": "failed" if failure else "t_end", "wall_s": wall,
            "wall_corrections": sim.wall_corrections, "failure": failure}
     for t_mm, z_mm in MARTIN_MOYCE:
         key = f"Z_at_T{t_mm:g}"
@@ -61,6 +60,7 @@ def run_case(label, sets):
 
 def main(argv=None):
     from scc_taichi import runtime
+    from scc_taichi.metrics import MARTIN_MOYCE
 
     runtime.init("cpu", "f32")
     rows = [run_case(label, sets) for label, sets in CASES]

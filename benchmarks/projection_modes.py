@@ -98,24 +98,21 @@ def part1():
     sim = _sim()
     x = sim.state.x.to_numpy()[:sim.state.n_fluid]
     rows = []
+    # the consistency the symmetric form gives up: max |G p - g| / g for the hydrostatic p, over the
+    # particles farther than the support radius from the walls (the matrices leave out the images'
+    # hydrostatic offsets), free-surface rows included
+    far = (x[:, 0] > sim.R) & (x[:, 0] < 0.1 - sim.R) & (x[:, 1] > sim.R)
     for grad in ("corrected", "plain", "symmetric"):
         D, G, A, fs = operators(sim, grad)
         r, v, I = spectrum(D, G, A, fs)
         xi = x[I]
         top = np.argsort(-v)[:6]
         y_top = float(x[fs, 1].max())
+        a = (G @ (1000.0 * 9.81 * (y_top - x[:, 1]))).reshape(-1, 2)
         r.update(gradient=grad, worst_mode_depth_dx=float(np.median((y_top - xi[top, 1]) / sim.dx)),
-                 worst_mode_x_mm=[round(float(1e3 * xi[t, 0]), 1) for t in top])
+                 worst_mode_x_mm=[round(float(1e3 * xi[t, 0]), 1) for t in top],
+                 hydrostatic_error_over_g=float(np.abs(a[far, 1] + 9.81).max() / 9.81))
         rows.append(r)
-    # the consistency the symmetric form gives up: max |G p - g| / g for the hydrostatic p, over the
-    # particles farther than the support radius from the walls (the matrices leave out the images'
-    # hydrostatic offsets), free-surface rows included
-    far = (x[:, 0] > sim.R) & (x[:, 0] < 0.1 - sim.R) & (x[:, 1] > sim.R)
-    for r in rows:
-        D, G, A, fs = operators(sim, r["gradient"])
-        p = 1000.0 * 9.81 * (x[fs, 1].max() - x[:, 1])
-        a = (G @ p).reshape(-1, 2)
-        r["hydrostatic_error_over_g"] = float(np.abs(a[far, 1] + 9.81).max() / 9.81)
     return rows
 
 

@@ -226,6 +226,11 @@ class LBoxMetrics(Metrics):
         return _save_figure(fig, path)
 
 
+# Martin & Moyce (1952), Fig. 3, n^2 = 2, a = 2.25 in: (T = t sqrt(2 g / a), Z = front / a), the values as
+# digitised for PySPH's dam-break example
+MARTIN_MOYCE = ((0.832, 1.217), (1.219, 1.474), (1.997, 2.292), (2.547, 2.995), (3.345, 4.134))
+
+
 class DamBreakMetrics(Metrics):
     columns = Metrics.columns[:2] + ["front", "front_over_a", "T_star"] + Metrics.columns[2:]
 

@@ -1,12 +1,7 @@
 """The dam break (configs/dam_break.json, the classic SPH benchmark) against Martin & Moyce (1952)."""
-import math
-
 import numpy as np
 
 from conftest import ROOT
-
-# Martin & Moyce (1952), Fig. 3, n^2 = 2, a = 2.25 in: (T = t sqrt(2 g / a), Z = front / a)
-MARTIN_MOYCE = [(0.832, 1.217), (1.219, 1.474), (1.997, 2.292), (2.547, 2.995), (3.345, 4.134)]
 
 
 def test_dam_break_surge_front_reaches_the_wall_with_the_experiment():
@@ -22,15 +17,30 @@ def test_dam_break_surge_front_reaches_the_wall_with_the_experiment():
     sim = ISPH(cfg, scene)
     mets = metrics.for_scene(cfg, scene, sim)
     a = cfg.scene.column_width
-    tscale = math.sqrt(2 * 9.81 / a)
     T, Z = [], []
-    while sim.t * tscale < 3.5:
-        sim.step()
-        T.append(sim.t * tscale)
-        Z.append(mets.front(sim.snapshot()["x"]) / a)
+    while not T or T[-1] < 3.5:
+        info = sim.step()
+        row = mets.sample(sim.snapshot(), info)
+        T.append(row["T_star"])
+        Z.append(row["front_over_a"])
     T, Z = np.array(T), np.array(Z)
     assert np.all(np.diff(Z) > -cfg.numerics.dx / a - 1e-9)
-    for t_mm, z_mm in MARTIN_MOYCE[:4]:
+    for t_mm, z_mm in metrics.MARTIN_MOYCE[:4]:
         lead = np.interp(t_mm, T, Z) / z_mm - 1.0
         assert 0.05 < lead < 0.30, (t_mm, lead)
     assert Z[-1] >= 4.0 - 1.01 * cfg.numerics.dx / a
+
+
+def test_dam_break_front_ignores_a_particle_thrown_ahead():
+    """The front is the edge of the body of water on the floor: a droplet or a lone particle
+    running ahead along the floor does not move it (it did, as the farthest particle, before)."""
+    from scc_taichi import config, metrics, scenes
+
+    cfg = config.load(ROOT / "configs" / "dam_break.json")
+    scene = scenes.build(cfg)
+    mets = metrics.for_scene(cfg, scene, None)
+    x = scene.fluid
+    edge = mets.front(x)
+    assert abs(edge - (x[:, 0].max() + 0.5 * cfg.numerics.dx)) < 1e-9
+    lone = np.vstack([x, [[0.3, 0.5 * cfg.numerics.dx]], [[0.25, 0.1]]])
+    assert mets.front(lone) == edge
