@@ -1,8 +1,9 @@
 """Checkpoints: everything a run needs to go on from where it stopped.
 
 A checkpoint is two files in the run folder, each written atomically: ``checkpoint.npz`` (the
-fluid particles' positions, velocities, pressures and ids in their current slot order, so that a
-resumed run repeats the uninterrupted one to the bit) and ``checkpoint.json`` (time, step, next
+fluid particles' positions, velocities, pressures, ids and last accelerations (the viscous CG's
+initial guess), in their current slot order, so that a resumed run repeats the uninterrupted one
+to the bit) and ``checkpoint.json`` (time, step, next
 time step, counters, and the run loop's own state: the time-series rows so far, the front history
 and how many frames were written). Images, neighbour tables, smoothing-length levels and viscosities
 are rebuilt from these at every step, so they are not stored.
@@ -22,7 +23,7 @@ VERSION = 1
 def save(run_dir: Path, sim, loop_state: dict) -> None:
     st = sim.state
     nf = st.n_fluid
-    arrays = {k: getattr(st, k).to_numpy()[:nf] for k in ("x", "u", "p", "pid")}
+    arrays = {k: getattr(st, k).to_numpy()[:nf] for k in ("x", "u", "p", "pid", "a_last")}
     buf = _io.BytesIO()
     np.savez(buf, **arrays)
     io.atomic_write_bytes(Path(run_dir) / NPZ, buf.getvalue())
@@ -46,6 +47,8 @@ def load(run_dir: Path) -> tuple[dict, dict]:
         meta = json.loads((run_dir / META).read_text())
         with np.load(run_dir / NPZ) as z:
             arrays = {k: z[k] for k in ("x", "u", "p", "pid")}
+            if "a_last" in z:  # the viscous CG's predictor (absent from checkpoints before it)
+                arrays["a_last"] = z["a_last"]
     except (OSError, ValueError, KeyError) as e:
         raise CheckpointError(f"--resume: the checkpoint in {run_dir} cannot be read ({e.__class__.__name__})") from None
     if meta.get("version") != VERSION:
@@ -63,6 +66,8 @@ def restore(sim, arrays: dict, meta: dict) -> None:
     pid = st.pid.to_numpy()
     pid[: st.n_fluid] = arrays["pid"]
     st.pid.from_numpy(pid)
+    if "a_last" in arrays:
+        st.a_last.from_numpy(arrays["a_last"].astype(st.a_last.to_numpy().dtype))
     sim.t, sim.step_count, sim.dt = float(meta["t"]), int(meta["step"]), float(meta["dt"])
     sim.timings.update(meta["timings"])
     sim.cg_shortfalls.update(meta["cg_shortfalls"])

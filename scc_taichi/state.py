@@ -47,6 +47,7 @@ class ParticleState:
         self.div_r = ti.field(float, shape=nf)               # position divergence (free surface test)
         self.fs = ti.field(ti.i32, shape=nf)                 # 1 on the free surface (p = 0)
         self.pid = ti.field(ti.i32, shape=nf)                # permanent particle id (survives sorting)
+        self.a_last = ti.Vector.field(2, float, shape=nf)    # (u^n - u^{n-1}) / dt of the last step [m/s^2]
         self.n_img = ti.field(ti.i32, shape=())
         self.n_mirror = ti.field(ti.i32, shape=())
         self.overflow = ti.field(ti.i32, shape=())           # images that did not fit
@@ -76,6 +77,7 @@ class ParticleState:
         if p is not None:
             pp[:nf] = p
         self.p.from_numpy(pp)
+        self.a_last.fill(0.0)
         self._init_fluid()
 
     # ------------------------------------------------------------------ views for output
@@ -88,7 +90,7 @@ class ParticleState:
     def permute_fluid(self, order: np.ndarray):
         """Reorder the fluid slots (cell sort for memory locality); persistent fields only."""
         nf = self.n_fluid
-        for name in ("x", "u", "p", "pid"):
+        for name in ("x", "u", "p", "pid", "a_last"):
             f = getattr(self, name)
             a = f.to_numpy()
             a[:nf] = a[:nf][order]

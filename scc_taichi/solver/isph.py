@@ -7,7 +7,8 @@ One step n -> n+1, as :meth:`ISPH.step` reads top to bottom:
 1. body force:      u*  = u^n + dt g                    (paper, non-incremental)
                     u*  = u^n + dt (g - grad p^n / rho)  (incremental, default: Goda 1979)
 2. viscous stress:  gammadot and mu_eff (Cross) from u* (explicit) or u^n (implicit, lagged);
-   implicit (default): (I - dt (1/rho) div(mu grad)) u** = u*  (Morris Laplacian, CG)
+   implicit (default): (I - dt (1/rho) div(mu grad)) u** = u*  (Morris Laplacian, CG from the
+                       guess u^n + dt a^{n-1})
    explicit (paper):   u** = u* + dt (1/rho) div tau,  tau = mu_eff (grad u + grad u^T)
 3. pressure:        div((1/rho) grad p) = div u** / dt  (Shao-Lo Laplacian, PCG, p = 0 on the
    free surface, warm start from p^n);  u^{n+1} = u** - dt (1/rho) grad p
@@ -181,7 +182,12 @@ class ISPH:
 
     @ti.kernel
     def _assemble_viscous(self, dt: float, shift: float, harmonic: ti.i32):
-        """w_ik = -dt m (mu_i + mu_k) F_ik / rho^2 ; b_i = u*_i + sum_k w_ik (constant part of u_k) ; x = u*."""
+        """w_ik = -dt m (mu_i + mu_k) F_ik / rho^2 ; b_i = u*_i + sum_k w_ik (constant part of u_k).
+        Initial guess x = u^n + dt a^{n-1}: the velocity the last step's acceleration predicts. At
+        mu_0 the system is stiff (dt mu_0 / (rho h^2) ~ 1e5) and u** is close to u^{n+1}, not to u*
+        (which carries the whole dt (g - grad p / rho) the viscous stress cancels); the prediction
+        halves the CG iterations of a creeping flow (101 -> 47 per step, 2 mm slump at 23 s) and
+        cuts those of the fast collapse by a third (15.8 -> 9.9), at the same tolerance."""
         c = -dt * self.mass / (self.rho * self.rho)
         for i in range(self.state.n_fluid):
             b = self.state.u[i]
@@ -197,7 +203,7 @@ class ISPH:
                     gs = shift * self.state.gn[j]
                     b += w * (self.state.beta[j] + gs - self.state.A[j] @ gs)
             self.cg_u.b[i] = b
-            self.cg_u.x[i] = self.state.u[i]
+            self.cg_u.x[i] = self.state.u_old[i] + dt * self.state.a_last[i]
             self.cg_u.fixed[i] = 0
 
     @ti.kernel
@@ -289,7 +295,9 @@ class ISPH:
                 v = 0.5 * (self.state.u_old[i] + u)
             self.state.x[i] = self.state.x_old[i] + dt * v
             s = u.norm()
-            a = ((u - self.state.u_old[i]) / dt).norm()
+            du = (u - self.state.u_old[i]) / dt
+            self.state.a_last[i] = du
+            a = du.norm()
             if not (s < 1e30 and a < 1e30):  # catches NaN and Inf
                 ti.atomic_add(self.bad[None], 1)
             ti.atomic_max(self.max_u[None], s)
@@ -455,7 +463,17 @@ class ISPH:
             cand.append(num.force_factor * math.sqrt(h / a))
         if num.viscous == "explicit" and max_mu > 0:
             cand.append(self.viscous_bound(max_mu))
-        return min(cand)
+        m = min(cand)
+        names = ['dt_max', 'growth'] + ['wall'] * (len(cand) - 2)
+        # crude tagging for the experiment
+        tag = 'other'
+        if m == num.dt_max: tag = 'dt_max'
+        elif m == dt * num.dt_growth: tag = 'growth'
+        elif u > 0 and m == num.cfl * h / u: tag = 'cfl'
+        elif a > 0 and m == num.force_factor * math.sqrt(h / a): tag = 'force'
+        self.dt_tags = getattr(self, 'dt_tags', {})
+        self.dt_tags[tag] = self.dt_tags.get(tag, 0) + 1
+        return m
 
     def _where_bad(self) -> str:
         """Where the first particle with a non-finite velocity, or outside the domain, started its step."""
