@@ -86,6 +86,14 @@ class NeighbourSearch:
         self._scan_scatter(n)
         return self.outside[None]
 
+    @ti.func
+    def row_range(self, cx, cy):
+        """Slots in the sorted order of cells cx - 1 .. cx + 1 of grid row cy: cells of a row are
+        numbered consecutively, so the three form one contiguous range (one loop, not three)."""
+        c0 = cy * self.nx + ti.max(cx - 1, 0)
+        c1 = cy * self.nx + ti.min(cx + 1, self.nx - 1)
+        return self.cell_start[c0], self.cell_start[c1 + 1]
+
     # ------------------------------------------------------------------ smoothing lengths
     @ti.func
     def count_within(self, i, R):
@@ -93,14 +101,13 @@ class NeighbourSearch:
         cx, cy = self.cell_xy(xi)
         cnt = 0
         for dj in range(-1, 2):
-            for di in range(-1, 2):
-                ccx, ccy = cx + di, cy + dj
-                if 0 <= ccx < self.nx and 0 <= ccy < self.ny:
-                    c = ccy * self.nx + ccx
-                    for s in range(self.cell_start[c], self.cell_start[c + 1]):
-                        j = self.sorted[s]
-                        if j != i and (xi - self.st.x[j]).norm_sqr() < R * R:
-                            cnt += 1
+            ccy = cy + dj
+            if 0 <= ccy < self.ny:
+                s0, s1 = self.row_range(cx, ccy)
+                for s in range(s0, s1):
+                    j = self.sorted[s]
+                    if j != i and (xi - self.st.x[j]).norm_sqr() < R * R:
+                        cnt += 1
         return cnt
 
     @ti.kernel
@@ -133,28 +140,29 @@ class NeighbourSearch:
             cx, cy = self.cell_xy(xi)
             k = 0
             for dj in range(-1, 2):
-                for di in range(-1, 2):
-                    ccx, ccy = cx + di, cy + dj
-                    if 0 <= ccx < self.nx and 0 <= ccy < self.ny:
-                        c = ccy * self.nx + ccx
-                        for s in range(self.cell_start[c], self.cell_start[c + 1]):
-                            j = self.sorted[s]
-                            if j != i:
-                                rij = xi - self.st.x[j]
-                                r2 = rij.norm_sqr()
-                                lj = self.st.lev[j]
-                                hj = self.tab.h_tab[lj]
-                                R = self.tab.support * ti.max(hi_, hj)
-                                if r2 < R * R and r2 > 0.0:
-                                    if k < self.width:
-                                        r = ti.sqrt(r2)
-                                        dw = 0.5 * (self.tab.dwdr(li, r) + self.tab.dwdr(lj, r))
-                                        g = self.st.vol[j] * dw / r * rij  # volume-weighted
-                                        hm = 0.5 * (hi_ + hj)
-                                        self.nbr[i, k] = j
-                                        self.gw[i, k] = g
-                                        self.F[i, k] = rij.dot(g) / (r2 + 0.01 * hm * hm)
-                                    k += 1
+                ccy = cy + dj
+                if 0 <= ccy < self.ny:
+                    s0, s1 = self.row_range(cx, ccy)
+                    for s in range(s0, s1):
+                        j = self.sorted[s]
+                        if j != i:
+                            rij = xi - self.st.x[j]
+                            r2 = rij.norm_sqr()
+                            lj = self.st.lev[j]
+                            hj = self.tab.h_tab[lj]
+                            R = self.tab.support * ti.max(hi_, hj)
+                            if r2 < R * R and r2 > 0.0:
+                                if k < self.width:
+                                    r = ti.sqrt(r2)
+                                    dw = self.tab.dwdr(li, r)
+                                    if lj != li:
+                                        dw = 0.5 * (dw + self.tab.dwdr(lj, r))
+                                    g = self.st.vol[j] * dw / r * rij  # volume-weighted
+                                    hm = 0.5 * (hi_ + hj)
+                                    self.nbr[i, k] = j
+                                    self.gw[i, k] = g
+                                    self.F[i, k] = rij.dot(g) / (r2 + 0.01 * hm * hm)
+                                k += 1
             if k > self.width:
                 ti.atomic_add(self.overflow[None], 1)
                 k = self.width
