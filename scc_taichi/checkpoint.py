@@ -30,7 +30,9 @@ def save(run_dir: Path, sim, loop_state: dict) -> None:
     meta = {"version": VERSION, "t": sim.t, "step": sim.step_count, "dt": sim.dt, "particles": nf,
             "timings": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
             "cg_iterations": dict(sim.cg_iterations),
-            "wall_corrections": sim.wall_corrections, "loop": loop_state}
+            "wall_corrections": sim.wall_corrections,
+            "ppe_ssor_estimate": sim.ppe_ssor_estimate,
+            "loop": loop_state}
     io.write_json(Path(run_dir) / META, meta)
 
 
@@ -73,4 +75,5 @@ def restore(sim, arrays: dict, meta: dict) -> None:
     sim.cg_shortfalls.update(meta["cg_shortfalls"])
     sim.cg_iterations.update(meta.get("cg_iterations", {}))
     sim.wall_corrections = int(meta["wall_corrections"])
+    sim.ppe_ssor_estimate = meta.get("ppe_ssor_estimate", 0)
     sim.bnd.set_time(sim.t)

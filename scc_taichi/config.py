@@ -112,8 +112,14 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("ppe_max_iter", 1000, int, "-", "PPE CG iteration limit", lo=1, hi=100000),
         P("visc_tol", 1e-5, float, "-", "implicit viscous CG relative residual tolerance", lo=1e-12, hi=0.1),
         P("visc_max_iter", 2000, int, "-", "implicit viscous CG iteration limit", lo=1, hi=100000),
-        P("preconditioner", "ssor", str, "-", "CG preconditioner: ssor (Eisenstat form, default), jacobi or none",
-          choices=("ssor", "jacobi", "none")),
+        P("preconditioner", "auto", str, "-", "CG preconditioner: auto (default: the PPE deflated while SSOR "
+          "would need more than deflation_threshold iterations, else SSOR; viscosity SSOR), ssor (Eisenstat "
+          "form), deflated (Jacobi with a coarse aggregate space, both systems), jacobi or none",
+          choices=("auto", "ssor", "deflated", "jacobi", "none")),
+        P("deflation_cells", 8.0, float, "dx", "aggregate edge of the deflated CG (at least two kernel supports)",
+          lo=1.0, hi=1000.0),
+        P("deflation_threshold", 20, int, "iterations", "auto: deflate the PPE while its SSOR iteration count "
+          "(estimated as 2x the deflated one) exceeds this", lo=0, hi=100000),
         P("ssor_omega", 1.5, float, "-", "SSOR relaxation factor", lo=0.1, hi=1.95),
         P("precision", "f32", str, "-", "floating point precision of all fields", choices=("f32", "f64")),
         P("sort_every", 20, int, "steps", "reorder fluid particles by cell every this many steps", lo=1, hi=100000),

@@ -56,7 +56,7 @@ def test_ppe_operator_is_the_laplacian():
     np.testing.assert_allclose(Mp, -4.0 / 1000.0, rtol=0.02)
 
 
-@pytest.mark.parametrize("preconditioner", ["jacobi", "ssor"])
+@pytest.mark.parametrize("preconditioner", ["jacobi", "ssor", "deflated"])
 def test_cg_recovers_manufactured_pressure(preconditioner):
     cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER,
                       {"dx": 0.004, "preconditioner": preconditioner})
@@ -71,19 +71,53 @@ def test_cg_recovers_manufactured_pressure(preconditioner):
     cg.x.from_numpy(p_exact[:, None].astype(np.float32))
     cg.apply_to(cg.x, cg.b, 0.0, False)
     cg.x.fill(0.0)
-    it, res = cg.solve(0.0, False, preconditioner, 1.5, 1e-6, 2000)
-    assert res <= 1e-6
+    # every stopping test is on the true residual; in f32 the Jacobi-type iterations (jacobi,
+    # deflated) reach ~7e-6 here, the SSOR split system 4e-7
+    tol = 1e-6 if preconditioner == "ssor" else 1e-5
+    it, res = cg.solve(0.0, False, preconditioner, 1.5, tol, 2000)
+    assert res <= tol
     got = cg.x.to_numpy()[:, 0]
     err = np.abs(got - p_exact).max() / np.abs(p_exact).max()
     assert err < 2e-4, err
-    if preconditioner == "ssor":
+    if preconditioner == "deflated":
+        assert cg.coarse > 0  # the coarse space was built, not the SSOR fallback
+    if preconditioner in ("ssor", "deflated"):
         sim2 = _sim(make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER, {"dx": 0.004}))
         _prepare(sim2)
         sim2.cg_p.x.from_numpy(p_exact[:, None].astype(np.float32))
         sim2.cg_p.apply_to(sim2.cg_p.x, sim2.cg_p.b, 0.0, False)
         sim2.cg_p.x.fill(0.0)
-        it_jacobi, _ = sim2.cg_p.solve(0.0, False, "jacobi", 1.5, 1e-6, 2000)
+        it_jacobi, _ = sim2.cg_p.solve(0.0, False, "jacobi", 1.5, 1e-5, 2000)  # its true floor
         assert it < 0.6 * it_jacobi, (it, it_jacobi)
+
+
+def test_deflated_cg_steps_like_ssor_and_auto_switches():
+    """Both systems deflated (the viscous one with the no-slip rule blocks) give the SSOR run's
+    velocities to within the solver tolerances; auto deflates the PPE while SSOR would need many
+    iterations and goes back to SSOR when it would not."""
+    def run(pre, steps=6):
+        cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, dict(TABLE1, mu0_ratio=1000.0),
+                          {"dx": 0.004, "wall_velocity": "no_slip", "preconditioner": pre})
+        sim = _sim(cfg, cold=True)  # cold start: the PPE has work to do
+        for _ in range(steps):
+            sim.step()
+        return sim
+    ref, dfl = run("ssor"), run("deflated")
+    assert dfl.cg_p.coarse > 0 and dfl.cg_u.coarse > 0
+    u_ref = ref.state.u.to_numpy()[: ref.state.n_fluid]
+    u = dfl.state.u.to_numpy()[: dfl.state.n_fluid]
+    scale = np.abs(u_ref).max()
+    assert scale > 1e-4
+    assert np.abs(u - u_ref).max() < 1e-3 * scale
+    auto = run("auto", steps=1)
+    assert auto.cg_p.coarse == 0 and auto.ppe_ssor_estimate == auto.last.ppe_iter  # the first step measures
+    auto.ppe_ssor_estimate = 1000
+    auto.step()
+    assert auto.cg_p.coarse > 0 and auto.cg_u.coarse == 0  # deflated PPE; viscosity: SSOR
+    assert auto.ppe_ssor_estimate == 2 * auto.last.ppe_iter
+    auto.ppe_ssor_estimate = 0
+    auto.step()
+    assert auto.cg_p.coarse == 0
 
 
 # ---------------------------------------------------------------------------------- hydrostatic
@@ -276,7 +310,8 @@ def test_fixed_time_step_bypasses_every_bound():
     sim = _sim(cfg)
     bound = sim.viscous_bound(20.0)
     assert 20 * bound < 2e-3 < 30 * bound  # far past the explicit bound (8.6e-5 s)
-    with pytest.raises(SolverError, match="NaN or infinite|left the domain"):
+    # the watchdog catches the divergence as NaN, as particles leaving, or as particles piling up
+    with pytest.raises(SolverError, match="NaN or infinite|left the domain|piling up"):
         for _ in range(400):
             assert sim.step().dt == pytest.approx(2e-3)
     cfg = make_config({"type": "plates", "gap": 0.02, "length": 0.02, "body_force": 2.0},

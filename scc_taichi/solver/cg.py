@@ -21,8 +21,10 @@ couplings to Dirichlet rows are dropped. M = L + D + U.
 The solve is one kernel (a serial loop of serial sweeps): one launch per solve, no Python in the
 loop. Preconditioners:
 
-- ``jacobi``: z = r / d, d = tr(D_i) / dim; one mat-vec per iteration.
-- ``ssor`` (default): symmetric SOR, P = (D~ + L) D~^-1 (D~ + U), D~ = d / omega, applied with
+- ``jacobi``: z = r / d, d = tr(D_i) / dim; one mat-vec per iteration. Like every
+  preconditioner here it stops on the true residual ||b - M x|| / ||b||: after the recursion
+  meets the tolerance, r is recomputed and the CG restarted from it (up to 4 times).
+- ``ssor``: symmetric SOR, P = (D~ + L) D~^-1 (D~ + U), D~ = d / omega, applied with
   Eisenstat's trick (Eisenstat 1981): CG runs on the split system
   S y = c, S = D~^1/2 (D~ + L)^-1 M (D~ + U)^-1 D~^1/2, whose product S v costs one backward
   sweep over the upper couplings and one forward sweep over the lower ones, together the
@@ -30,17 +32,37 @@ loop. Preconditioners:
   is on the true residual ||b - M x|| / ||b|| (recovered from the split residual by a half sweep),
   the same as for Jacobi.
 
+- ``deflated``: Jacobi with a coarse correction, A-DEF2 of Tang, Nabben, Vuik & Erlangga
+  (2009) (deflation after Saad, Yeung, Erhel & Guyomarc'h 2000): the unknowns are grouped into
+  aggregates (square cells of ``deflation_cells`` dx, doubled until at most ``KMAX`` coarse
+  unknowns), Z is their piecewise-constant indicator, E = Z^T M Z, and the search directions are
+  corrected by the coarse solve at every iteration. The smooth modes that SSOR-CG
+  spends its plateau on (the pile's slowest pressure modes) go in the coarse solve instead: PPE
+  iterations in the collapse 54 (SSOR) -> 25 at 2 mm and 76 -> 38 at 1.4 mm, each one mat-vec
+  plus the coarse work; a solve also pays the setup (M Z, E, E^-1: ~4 ms at 2 mm). The
+  viscous system gains little (SSOR 9.9 / 47 -> 15.5 / 42 iterations in the collapse / the
+  creeping phase). M Z is stored by rows (built in parallel) and (M Z)^T stands in for Z^T M: M is not exactly symmetric next to the
+  end of a mirror wall, which inside A-DEF2 only perturbs the preconditioner (projecting the
+  search directions with it, Saad et al.'s form, diverges). E^-1 is formed by NumPy (LU) once
+  per solve. The caller keeps a singular system (a closed domain's PPE) on SSOR; an aggregate
+  overflow or a singular E falls back to SSOR.
+
 Unknowns are vectors of dimension D (1 for pressure, 2 for velocity): one CG over all D*N values.
 """
 
+import math
+
+import numpy as np
 import taichi as ti
 
-PRECONDITIONERS = {"none": 0, "jacobi": 1, "ssor": 2}
+PRECONDITIONERS = {"none": 0, "jacobi": 1, "ssor": 2, "deflated": 3}
+KMAX = 400   # coarse unknowns (aggregates x dim) at most: E^-1 is a dense NumPy inverse
+NS = 9       # aggregates a row of M Z touches at most (aggregate edge >= 2 supports)
 
 
 @ti.data_oriented
 class CG:
-    def __init__(self, state, nbrs, dim: int):
+    def __init__(self, state, nbrs, dim: int, deflation_cell: float = 0.0):
         self.st = state
         self.nb = nbrs
         self.n = state.n_fluid
@@ -68,6 +90,24 @@ class CG:
         self.n_up = ti.field(ti.i32, shape=n)
         self.residual = ti.field(float, shape=())
         self.iterations = 0
+        self.coarse = 0            # coarse unknowns of the last deflated solve (0: none)
+        # deflation: aggregates on a square grid over the search bounds, edge >= 2 supports
+        self.agg_edge = max(float(deflation_cell), 2.0 * nbrs.cell) if deflation_cell > 0 else 0.0
+        if self.agg_edge > 0:
+            wx = nbrs.nx * nbrs.cell
+            wy = nbrs.ny * nbrs.cell
+            self.n_coarse_cells = (int(math.ceil(wx / self.agg_edge)) + 1) * (int(math.ceil(wy / self.agg_edge)) + 1)
+            self.agg = ti.field(ti.i32, shape=n)
+            self.cmap = ti.field(ti.i32, shape=self.n_coarse_cells)
+            self.mz_id = ti.field(ti.i32, shape=(n, NS))                  # M Z, row i: aggregate b ...
+            self.mz = ti.Matrix.field(dim, dim, float, shape=(n, NS))      # ... and block sum_{j in b} M_ij
+            self.n_mz = ti.field(ti.i32, shape=n)
+            # the coarse space in f64 whatever the fields' precision: E sums ~1,000 couplings per
+            # entry, and in f32 the deflated CG stalled at a true residual of 1e-5
+            self.E = ti.field(ti.f64, shape=(KMAX, KMAX))
+            self.Einv = ti.field(ti.f64, shape=(KMAX, KMAX))
+            self.ec = ti.field(ti.f64, shape=KMAX)
+            self.mu = ti.field(ti.f64, shape=KMAX)
 
     # ------------------------------------------------------------------ compaction (parallel)
     @ti.kernel
@@ -171,51 +211,6 @@ class CG:
             res = ti.sqrt(rr) / bnorm
         return bnorm, rr, res
 
-    # ------------------------------------------------------------------ Jacobi / plain CG (serial)
-    @ti.kernel
-    def _solve_jacobi(self, kind: ti.template(), tol: float, max_iter: ti.i32) -> ti.i32:
-        bnorm, rr, res = self._initial_residual(self.r)
-        it = 0
-        if res > tol:
-            rz = 0.0
-            for i in range(self.n):
-                z = self.r[i]
-                if ti.static(kind == 1):
-                    z = self.r[i] / self.dt[i]
-                self.z[i] = z
-                self.q[i] = z
-                rz += self.r[i].dot(z)
-            while it < max_iter and res > tol:
-                qAq = 0.0
-                for i in range(self.n):
-                    v = self.apply(i, self.q)
-                    self.Aq[i] = v
-                    qAq += self.q[i].dot(v)
-                if qAq <= 0.0:
-                    break
-                a = rz / qAq
-                rr = 0.0
-                for i in range(self.n):
-                    self.x[i] += a * self.q[i]
-                    self.r[i] -= a * self.Aq[i]
-                    rr += self.r[i].norm_sqr()
-                res = ti.sqrt(rr) / bnorm
-                it += 1
-                if res > tol:
-                    rz_new = 0.0
-                    for i in range(self.n):
-                        z = self.r[i]
-                        if ti.static(kind == 1):
-                            z = self.r[i] / self.dt[i]
-                        self.z[i] = z
-                        rz_new += self.r[i].dot(z)
-                    beta = rz_new / rz
-                    rz = rz_new
-                    for i in range(self.n):
-                        self.q[i] = self.z[i] + beta * self.q[i]
-        self.residual[None] = res
-        return it
-
     # ------------------------------------------------------------------ SSOR with Eisenstat's trick (serial)
     @ti.func
     def _forward(self, v: ti.template(), out: ti.template()):
@@ -302,6 +297,232 @@ class CG:
         self.residual[None] = res
         return it
 
+    # ------------------------------------------------------------------ deflation (serial)
+    @ti.kernel
+    def _aggregate(self, edge: float) -> ti.i32:
+        """agg[i]: the aggregate (coarse cell of edge ``edge``) of each unknown row, numbered in
+        row order; -1 on Dirichlet rows. Returns the number of aggregates."""
+        ncx = ti.cast(ti.ceil(self.nb.nx * self.nb.cell / edge), ti.i32) + 1
+        ncy = ti.cast(ti.ceil(self.nb.ny * self.nb.cell / edge), ti.i32) + 1
+        ti.loop_config(serialize=True)
+        for c in range(ncx * ncy):
+            self.cmap[c] = -1
+        k = 0
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            a = -1
+            if not self.fixed[i]:
+                x = self.st.x[i]
+                cx = ti.max(0, ti.min(ti.cast(ti.floor((x[0] - self.nb.x0) / edge), ti.i32), ncx - 1))
+                cy = ti.max(0, ti.min(ti.cast(ti.floor((x[1] - self.nb.y0) / edge), ti.i32), ncy - 1))
+                c = cy * ncx + cx
+                if self.cmap[c] < 0:
+                    self.cmap[c] = k
+                    k += 1
+                a = self.cmap[c]
+            self.agg[i] = a
+        return k
+
+    @ti.func
+    def _mz_add(self, i, b, B):
+        """M Z, row i: add block B to aggregate b's slot; returns 1 if the row is full."""
+        full = 0
+        slot = -1
+        for q in range(self.n_mz[i]):
+            if self.mz_id[i, q] == b:
+                slot = q
+        if slot < 0:
+            if self.n_mz[i] < NS:
+                slot = self.n_mz[i]
+                self.mz_id[i, slot] = b
+                self.mz[i, slot] = ti.zero(B)
+                self.n_mz[i] += 1
+            else:
+                full = 1
+        if slot >= 0:
+            self.mz[i, slot] += B
+        return full
+
+    @ti.kernel
+    def _deflation_setup(self, K: ti.i32) -> ti.i32:
+        """M Z by rows (parallel: each row its own slots), then E = Z^T M Z (K coarse unknowns).
+        Returns the rows that touch more than NS aggregates."""
+        full = 0
+        I = ti.Matrix.identity(float, self.dim)
+        for i in range(self.n):
+            self.n_mz[i] = 0
+            if self.agg[i] >= 0:
+                full += self._mz_add(i, self.agg[i], self.D[i])
+                for k in range(self.n_lo[i]):
+                    full += self._mz_add(i, self.agg[self.cs[i, k]], -self.block(i, k, I))
+                for k in range(self.width - self.n_up[i], self.width):
+                    full += self._mz_add(i, self.agg[self.cs[i, k]], -self.block(i, k, I))
+        ti.loop_config(serialize=True)
+        for r in range(K):
+            for c in range(K):
+                self.E[r, c] = ti.cast(0.0, ti.f64)
+        ti.loop_config(serialize=True)
+        for i in range(self.n):
+            a = self.agg[i]
+            if a >= 0:
+                for q in range(self.n_mz[i]):
+                    b = self.mz_id[i, q]
+                    B = self.mz[i, q]
+                    for r in ti.static(range(self.dim)):
+                        for c in ti.static(range(self.dim)):
+                            self.E[a * self.dim + r, b * self.dim + c] += ti.cast(B[r, c], ti.f64)
+        return full
+
+    @ti.func
+    def block(self, i, k, I):
+        """w_ik A_k as a dim x dim block (minus the off-diagonal block of entry k of row i)."""
+        B = self.cw[i, k] * I
+        if ti.static(self.dim > 1):
+            if self.cr[i, k] >= 0:
+                B = self.cw[i, k] * self.rule(self.cr[i, k])
+        return B
+
+    @ti.func
+    def _coarse_solve(self, v: ti.template(), K, mode: ti.template()):
+        """mu = E^-1 c with c = Z^T v (mode 0) or (M Z)^T v - Z^T r (mode 1: the A-DEF2 correction)."""
+        for r in range(K):
+            self.ec[r] = ti.cast(0.0, ti.f64)
+        for j in range(self.n):
+            if ti.static(mode == 1):
+                for q in range(self.n_mz[j]):  # (M Z)^T v
+                    y = self.mz[j, q].transpose() @ v[j]
+                    b = self.mz_id[j, q]
+                    for r in ti.static(range(self.dim)):
+                        self.ec[b * self.dim + r] += ti.cast(y[r], ti.f64)
+            a = self.agg[j]
+            if a >= 0:
+                for r in ti.static(range(self.dim)):
+                    if ti.static(mode == 1):
+                        self.ec[a * self.dim + r] -= ti.cast(self.r[j][r], ti.f64)
+                    else:
+                        self.ec[a * self.dim + r] += ti.cast(v[j][r], ti.f64)
+        for r in range(K):
+            acc = ti.cast(0.0, ti.f64)
+            for c in range(K):
+                acc += self.Einv[r, c] * self.ec[c]
+            self.mu[r] = acc
+
+    @ti.func
+    def _prolong(self, i):
+        """(Z mu)_i."""
+        y = ti.zero(self.x[i])
+        a = self.agg[i]
+        if a >= 0:
+            for r in ti.static(range(self.dim)):
+                y[r] = ti.cast(self.mu[a * self.dim + r], float)
+        return y
+
+    @ti.func
+    def _precondition(self, kind: ti.template(), K):
+        """z from r: none (kind 0), Jacobi z = D^-1 r (1), or Jacobi with the coarse correction
+        (3: A-DEF2, Tang et al. 2009): z = P^T S r + Q r with S = D^-1, Q = Z E^-1 Z^T,
+        P^T = I - Q M, i.e. z = y - Z E^-1 ((M Z)^T y - Z^T r), y = S r. Unlike projecting the
+        search directions (Saad et al.'s form, which drifts out of Z^T r = 0 in f32 and diverged
+        after ~12 iterations), the coarse correction is recomputed from r at every iteration."""
+        for i in range(self.n):
+            z = self.r[i]
+            if ti.static(kind >= 1):
+                z = self.r[i] / self.dt[i]
+            self.z[i] = z
+        if ti.static(kind == 3):
+            self._coarse_solve(self.z, K, 1)
+            for i in range(self.n):
+                self.z[i] -= self._prolong(i)
+
+    # ------------------------------------------------------------------ CG: none / Jacobi / deflated (serial)
+    @ti.kernel
+    def _solve_pcg(self, kind: ti.template(), tol: float, max_iter: ti.i32, K: ti.i32) -> ti.i32:
+        bnorm, rr, res = self._initial_residual(self.r)
+        it = 0
+        if res > tol:
+            if ti.static(kind == 3):
+                # start with Z^T r = 0: x += Z E^-1 Z^T r
+                self._coarse_solve(self.r, K, 0)
+                rr = 0.0
+                for i in range(self.n):
+                    self.x[i] += self._prolong(i)
+                for i in range(self.n):
+                    self.r[i] = self.b[i] - self.apply(i, self.x)
+                    rr += self.r[i].norm_sqr()
+                res = ti.sqrt(rr) / bnorm
+            restarts = 0
+            while it < max_iter and res > tol and restarts < 4:
+                # r is the true residual here: from x0, or recomputed after the recursion met tol
+                self._precondition(kind, K)
+                rz = 0.0
+                for i in range(self.n):
+                    self.q[i] = self.z[i]
+                    rz += self.r[i].dot(self.z[i])
+                while it < max_iter and res > tol:
+                    qAq = 0.0
+                    for i in range(self.n):
+                        v = self.apply(i, self.q)
+                        self.Aq[i] = v
+                        qAq += self.q[i].dot(v)
+                    if qAq <= 0.0:
+                        break
+                    a = rz / qAq
+                    rr = 0.0
+                    for i in range(self.n):
+                        self.x[i] += a * self.q[i]
+                        self.r[i] -= a * self.Aq[i]
+                        rr += self.r[i].norm_sqr()
+                    res = ti.sqrt(rr) / bnorm
+                    it += 1
+                    if res > tol:
+                        self._precondition(kind, K)
+                        rz_new = 0.0
+                        zAq = 0.0
+                        for i in range(self.n):
+                            rz_new += self.r[i].dot(self.z[i])
+                            zAq += self.z[i].dot(self.Aq[i])
+                        # Polak-Ribiere (flexible) beta = z'(r' - r) / z.r, r' - r = -a M q: the
+                        # f32 coarse correction is not exactly the same linear map every iteration,
+                        # and the plain beta stalls near 1e-5 then
+                        beta = -a * zAq / rz
+                        rz = rz_new
+                        for i in range(self.n):
+                            self.q[i] = self.z[i] + beta * self.q[i]
+                # the stopping test is on the true residual ||b - M x|| (f32 recursion drifts)
+                rr = 0.0
+                for i in range(self.n):
+                    self.r[i] = self.b[i] - self.apply(i, self.x)
+                    rr += self.r[i].norm_sqr()
+                res = ti.sqrt(rr) / bnorm
+                restarts += 1
+        self.residual[None] = res
+        return it
+
+    def _prepare_deflation(self, use_rule: bool) -> int:
+        """Aggregates, Z^T M, E and E^-1; returns the coarse unknowns (0: deflation not possible)."""
+        if self.agg_edge <= 0:
+            return 0
+        edge = self.agg_edge
+        while True:
+            k = int(self._aggregate(edge))
+            if k * self.dim <= KMAX:
+                break
+            edge *= 2.0
+        K = k * self.dim
+        if K == 0 or self._deflation_setup(K):
+            return 0
+        E = self.E.to_numpy()[:K, :K]
+        try:
+            Einv = np.linalg.inv(E)
+        except np.linalg.LinAlgError:
+            return 0
+        if not np.isfinite(Einv).all():
+            return 0
+        pad = np.zeros((KMAX, KMAX))
+        pad[:K, :K] = Einv
+        self.Einv.from_numpy(pad)
+        return K
+
     @ti.kernel
     def apply_to(self, v: ti.template(), out: ti.template(), d0: float, use_rule: ti.template()):
         """out = M v on the unfixed rows (fixed rows: out = 0), straight from the neighbour table;
@@ -326,10 +547,14 @@ class CG:
               max_iter: int) -> tuple[int, float]:
         """Solve M x = b from the current x (warm start). Returns (iterations, relative residual)."""
         kind = PRECONDITIONERS[preconditioner]
-        self._compact(d0, use_rule, omega if kind == 2 else 1.0)
+        self._compact(d0, use_rule, omega if kind >= 2 else 1.0)
+        self.coarse = 0
+        if kind == 3:
+            self.coarse = self._prepare_deflation(use_rule)
+            kind = 3 if self.coarse else 2
         if kind == 2:
             it = self._solve_ssor(tol, max_iter)
         else:
-            it = self._solve_jacobi(kind, tol, max_iter)
+            it = self._solve_pcg(kind, tol, max_iter, self.coarse)
         self.iterations = it
         return it, float(self.residual[None])

@@ -91,8 +91,13 @@ class ISPH:
         # fluid's first layer stands dx / 2 off a wall)
         H = float(np.ptp(scene.fluid[:, 1])) + self.dx
         self.repulsion = (5.0 * float(np.linalg.norm(self.g)) * H, 0.5 * self.dx)
-        self.cg_p = CG(st, self.nbrs, 1)
-        self.cg_u = CG(st, self.nbrs, 2) if num.viscous == "implicit" else None
+        agg = num.deflation_cells * self.dx
+        self.cg_p = CG(st, self.nbrs, 1, agg if num.preconditioner in ("deflated", "auto") else 0.0)
+        self.cg_u = CG(st, self.nbrs, 2, agg if num.preconditioner == "deflated" else 0.0) \
+            if num.viscous == "implicit" else None
+        # auto: the PPE's expected SSOR iterations (deflated solves take about half: 54 -> 25 at 2 mm);
+        # the first step measures them with SSOR (and compiles no deflation kernel before it)
+        self.ppe_ssor_estimate = 0
         self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
         self.du = ti.Vector.field(2, float, shape=n_f)    # scratch: velocity increments [m/s]
         self.p_old = ti.field(float, shape=st.n_total)  # p^n of every slot (incremental projection)
@@ -348,8 +353,11 @@ class ISPH:
             raise SolverError(f"{outside} particle(s) left the domain {self._fmt_bounds()} at t = {self.t:.4f} s"
                               f"{self._where_bad()}")
         if overflow:
+            speed = self.last.max_speed if self.last else 0.0
             raise SolverError(f"{overflow} particle(s) have more than {self.nbrs.width} neighbours at "
-                              f"t = {self.t:.4f} s; raise numerics.neighbour_capacity_factor")
+                              f"t = {self.t:.4f} s (max speed {speed:.3g} m/s); raise "
+                              f"numerics.neighbour_capacity_factor, or, if the flow is diverging (particles "
+                              f"piling up), shorten the time step")
         t1 = time.perf_counter()
         # --- 1. body force --------------------------------------------------------------------------
         incremental = num.projection == "incremental"
@@ -376,7 +384,8 @@ class ISPH:
         visc_it, visc_res = 0, 0.0
         if implicit:
             self._assemble_viscous(dt, shift, 1 if num.viscosity_mean == "harmonic" else 0)
-            visc_it, visc_res = self.cg_u.solve(1.0, True, num.preconditioner, num.ssor_omega,
+            visc_it, visc_res = self.cg_u.solve(1.0, True, "ssor" if num.preconditioner == "auto" else
+                                                num.preconditioner, num.ssor_omega,
                                                 num.visc_tol, num.visc_max_iter)
             self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
             self._take_velocity()
@@ -389,8 +398,14 @@ class ISPH:
         if nfs == 0:
             self._project_mean()
         t3 = time.perf_counter()
-        ppe_it, ppe_res = self.cg_p.solve(0.0, False, num.preconditioner, num.ssor_omega,
+        pre = num.preconditioner
+        if pre == "auto":
+            pre = "deflated" if self.ppe_ssor_estimate > num.deflation_threshold else "ssor"
+        if nfs == 0 and pre == "deflated":
+            pre = "ssor"  # a closed domain's PPE is singular (constants): so would its coarse matrix be
+        ppe_it, ppe_res = self.cg_p.solve(0.0, False, pre, num.ssor_omega,
                                           num.ppe_tol, num.ppe_max_iter)
+        self.ppe_ssor_estimate = 2 * ppe_it if self.cg_p.coarse else ppe_it
         self._check_cg("pressure", ppe_it, ppe_res, num.ppe_tol, num.ppe_max_iter)
         t4 = time.perf_counter()
         self._take_pressure(1 if num.negative_pressure == "clamp" else 0)
