@@ -1,14 +1,16 @@
 """Speed of the default slump (configs/slump.json): to rest, per stage, per resolution, start-up.
 
     python -m benchmarks.speed                # everything; writes benchmarks/results/speed.json
-    python -m benchmarks.speed --no-full      # skip the run to rest (start-up and step cost only)
+    python -m benchmarks.speed --no-full      # skip the run to rest (start-up and step cost only;
+                                              # the last run to rest stays in the JSON)
 
 Figures:
 - the whole default run as a user starts it (frames and GIFs included): wall time to rest, steps,
   mean dt, wall seconds per simulated second (whole run and first 3 s), microseconds per
   particle-step, ms per step and stage, CG iterations per step;
 - the step cost over the first ``--window`` simulated seconds at dx = 4, 2.8, 2 and 1.4 mm (the
-  same stretch of the same flow), in microseconds per particle-step and per particle-iteration;
+  same stretch of the same flow, the first 3 compiling steps not counted), in microseconds per
+  particle-step and per particle-iteration;
 - start-up: wall seconds from process start to the end of the first step, with an empty
   (cold) and a filled (warm) Taichi offline cache.
 """
@@ -25,6 +27,7 @@ from ._common import ROOT, machine, table, write
 
 CONFIG = ROOT / "configs" / "slump.json"
 STAGES = ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")
+WARMUP = 3  # steps not timed in the step-cost runs
 
 _FIRST_STEP = r"""
 import sys, time, json
@@ -82,14 +85,15 @@ def full_run() -> dict:
 
 
 def step_cost(dx_mm: float, window: float) -> dict:
-    """Solver cost per particle-step over the first ``window`` s at dx (the first, compiling step
-    not counted)."""
+    """Solver cost per particle-step over the first ``window`` s at dx (the first ``WARMUP``
+    steps, which compile kernels, not counted)."""
     from scc_taichi import config, scenes
     from scc_taichi.solver import ISPH
 
     cfg = config.load(CONFIG, [f"numerics.dx={dx_mm / 1000}"])
     sim = ISPH(cfg, scenes.build(cfg))
-    sim.step()
+    for _ in range(WARMUP):  # the first steps compile (the deflated PPE's kernels at step 2)
+        sim.step()
     t0 = time.perf_counter()
     k0 = sim.step_count
     base = dict(sim.timings)
@@ -115,6 +119,12 @@ def main(argv=None):
     ap.add_argument("--dx", type=float, nargs="*", default=[4.0, 2.8, 2.0, 1.4], help="step-cost resolutions [mm]")
     a = ap.parse_args(argv)
     out = {"machine": machine(), "config": str(CONFIG.relative_to(ROOT))}
+    prev = {}
+    if a.no_full:  # keep the last run to rest, if there is one
+        try:
+            prev = json.loads((ROOT / "benchmarks" / "results" / "speed.json").read_text())
+        except (OSError, ValueError):
+            pass
 
     with tempfile.TemporaryDirectory() as cache:
         out["startup"] = {"cold": startup(cache), "warm": startup(cache)}
@@ -133,7 +143,10 @@ def main(argv=None):
     out["step_cost_spread"] = max(us) / min(us) - 1.0
     print(f"us/particle-step: largest / smallest - 1 = {out['step_cost_spread']:.1%}")
     write("speed", out)
-    if not a.no_full:
+    if a.no_full:
+        if "full" in prev:
+            out["full"] = prev["full"]
+    else:
         out["full"] = full_run()
         print(table([out["full"]], ["status", "t_rest_s", "wall_s", "steps", "mean_dt_ms", "wall_s_per_sim_s",
                                     "wall_s_per_sim_s_first_3s", "us_per_particle_step", "ppe_it_per_step",
