@@ -7,7 +7,8 @@ Both implicit systems of the step have the same shape. For fluid row i,
 over the neighbours k of i (fluid or image), where ``src(k)`` is the fluid particle that k
 images and ``A_k`` its velocity rule (I for fluid neighbours and ghosts; 0, -I or a reflection
 for wall mirrors). With ``w_ik >= 0``, symmetric A_k of norm <= 1, M is symmetric (mirror pairs
-are reflections, so |r_i - r_m(j)| = |r_j - r_m(i)|) and diagonally dominant.
+are reflections, so |r_i - r_m(j)| = |r_j - r_m(i)|; not exactly next to the end of a wall
+segment, where one of a pair has an image and the other not) and diagonally dominant.
 
 - PPE: d0 = 0, A = 1, w_ik = -2 m F_ik / rho^2; rows on the free surface are Dirichlet
   (x = 0) and are masked out, which makes M positive definite.
@@ -38,12 +39,13 @@ loop. Preconditioners:
   unknowns), Z is their piecewise-constant indicator, E = Z^T M Z, and the search directions are
   corrected by the coarse solve at every iteration. The smooth modes that SSOR-CG
   spends its plateau on (the pile's slowest pressure modes) go in the coarse solve instead: PPE
-  iterations in the collapse 54 (SSOR) -> 25 at 2 mm and 76 -> 38 at 1.4 mm, each one mat-vec
+  iterations in the collapse 54 (SSOR) -> 22 at 2 mm and 75 -> 24 at 1.4 mm, each one mat-vec
   plus the coarse work; a solve also pays the setup (M Z, E, E^-1: ~4 ms at 2 mm). The
   viscous system gains little (SSOR 9.9 / 47 -> 15.5 / 42 iterations in the collapse / the
-  creeping phase). M Z is stored by rows (built in parallel) and (M Z)^T stands in for Z^T M: M is not exactly symmetric next to the
-  end of a mirror wall, which inside A-DEF2 only perturbs the preconditioner (projecting the
-  search directions with it, Saad et al.'s form, diverges). E^-1 is formed by NumPy (LU) once
+  creeping phase). M Z is stored by rows (built in parallel) and (M Z)^T stands in for Z^T M,
+  which differ next to the end of a mirror wall: inside A-DEF2 that only perturbs the
+  preconditioner (projecting the search directions with it, Saad et al.'s form, diverges), and
+  the Polak-Ribiere beta keeps the CG going under it. E^-1 is formed by NumPy (LU) once
   per solve. The caller keeps a singular system (a closed domain's PPE) on SSOR; an aggregate
   overflow or a singular E falls back to SSOR.
 
