@@ -478,17 +478,7 @@ class ISPH:
             cand.append(num.force_factor * math.sqrt(h / a))
         if num.viscous == "explicit" and max_mu > 0:
             cand.append(self.viscous_bound(max_mu))
-        m = min(cand)
-        names = ['dt_max', 'growth'] + ['wall'] * (len(cand) - 2)
-        # crude tagging for the experiment
-        tag = 'other'
-        if m == num.dt_max: tag = 'dt_max'
-        elif m == dt * num.dt_growth: tag = 'growth'
-        elif u > 0 and m == num.cfl * h / u: tag = 'cfl'
-        elif a > 0 and m == num.force_factor * math.sqrt(h / a): tag = 'force'
-        self.dt_tags = getattr(self, 'dt_tags', {})
-        self.dt_tags[tag] = self.dt_tags.get(tag, 0) + 1
-        return m
+        return min(cand)
 
     def _where_bad(self) -> str:
         """Where the first particle with a non-finite velocity, or outside the domain, started its step."""
