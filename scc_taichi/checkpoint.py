@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import io
+from .state import np_real
 
 NPZ, META = "checkpoint.npz", "checkpoint.json"
 VERSION = 1
@@ -69,7 +70,7 @@ def restore(sim, arrays: dict, meta: dict) -> None:
     pid[: st.n_fluid] = arrays["pid"]
     st.pid.from_numpy(pid)
     if "a_last" in arrays:
-        st.a_last.from_numpy(arrays["a_last"].astype(st.a_last.to_numpy().dtype))
+        st.a_last.from_numpy(arrays["a_last"].astype(np_real()))
     sim.t, sim.step_count, sim.dt = float(meta["t"]), int(meta["step"]), float(meta["dt"])
     sim.timings.update(meta["timings"])
     sim.cg_shortfalls.update(meta["cg_shortfalls"])

@@ -436,6 +436,15 @@ class CG:
             for i in range(self.n):
                 self.z[i] -= self._prolong(i)
 
+    @ti.func
+    def _recompute_residual(self):
+        """r = b - M x (serial, inside a solve); returns ||r||."""
+        rr = 0.0
+        for i in range(self.n):
+            self.r[i] = self.b[i] - self.apply(i, self.x)
+            rr += self.r[i].norm_sqr()
+        return ti.sqrt(rr)
+
     # ------------------------------------------------------------------ CG: none / Jacobi / deflated (serial)
     @ti.kernel
     def _solve_pcg(self, kind: ti.template(), tol: float, max_iter: ti.i32, K: ti.i32) -> ti.i32:
@@ -445,13 +454,9 @@ class CG:
             if ti.static(kind == 3):
                 # start with Z^T r = 0: x += Z E^-1 Z^T r
                 self._coarse_solve(self.r, K, 0)
-                rr = 0.0
                 for i in range(self.n):
                     self.x[i] += self._prolong(i)
-                for i in range(self.n):
-                    self.r[i] = self.b[i] - self.apply(i, self.x)
-                    rr += self.r[i].norm_sqr()
-                res = ti.sqrt(rr) / bnorm
+                res = self._recompute_residual() / bnorm
             restarts = 0
             while it < max_iter and res > tol and restarts < 4:
                 # r is the true residual here: from x0, or recomputed after the recursion met tol
@@ -491,16 +496,12 @@ class CG:
                         for i in range(self.n):
                             self.q[i] = self.z[i] + beta * self.q[i]
                 # the stopping test is on the true residual ||b - M x|| (f32 recursion drifts)
-                rr = 0.0
-                for i in range(self.n):
-                    self.r[i] = self.b[i] - self.apply(i, self.x)
-                    rr += self.r[i].norm_sqr()
-                res = ti.sqrt(rr) / bnorm
+                res = self._recompute_residual() / bnorm
                 restarts += 1
         self.residual[None] = res
         return it
 
-    def _prepare_deflation(self, use_rule: bool) -> int:
+    def _prepare_deflation(self) -> int:
         """Aggregates, Z^T M, E and E^-1; returns the coarse unknowns (0: deflation not possible)."""
         if self.agg_edge <= 0:
             return 0
@@ -552,7 +553,7 @@ class CG:
         self._compact(d0, use_rule, omega if kind >= 2 else 1.0)
         self.coarse = 0
         if kind == 3:
-            self.coarse = self._prepare_deflation(use_rule)
+            self.coarse = self._prepare_deflation()
             kind = 3 if self.coarse else 2
         if kind == 2:
             it = self._solve_ssor(tol, max_iter)
