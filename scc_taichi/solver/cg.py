@@ -14,10 +14,17 @@ segment, where one of a pair has an image and the other not) and diagonally domi
   (x = 0) and are masked out, which makes M positive definite.
 - implicit viscosity: d0 = 1, w_ik = -dt m (mu_i + mu_k) F_ik / rho^2, A_k from the wall rule.
 
-Before a solve the assembled table is compacted once (a parallel pass): per row the exact
-diagonal block D_i (own images land there), then the couplings to lower-numbered unknowns, then
-those to higher-numbered ones (each as source index, weight and, for an image, its rule slot);
-couplings to Dirichlet rows are dropped. M = L + D + U.
+Before a solve the assembled table is compacted (two parallel passes around a serial prefix
+sum): per row the exact diagonal block D_i (own images land there), and the couplings in CSR
+form, one record (source index, weight and, for dim > 1, the rule slot) per coupling, all rows'
+lower couplings (to lower-numbered unknowns) first, in row order, then all rows' upper ones;
+within a row's part the couplings without a rule come before those with one, which have a loop
+of their own. Couplings to Dirichlet rows are dropped. M = L + D + U. Each sweep streams its part
+front to back. (The table's own layout, ELL rows of the table width with the rule chosen by a
+branch per coupling, made the viscous SSOR iteration 9.2 ms at 2 mm on an Intel Xeon VM whose
+memory beyond L2 answers in ~110 ns; this layout: 1.4 ms. A 2x2 product inside a branch of an
+inner loop costs ~14 ns per coupling there whether or not it is taken: LLVM vectorises the loop
+with masked gathers.)
 
 The solve is one kernel (a serial loop of serial sweeps): one launch per solve, no Python in the
 loop. Preconditioners:
@@ -40,25 +47,25 @@ loop. Preconditioners:
   corrected by the coarse solve at every iteration. The smooth modes that SSOR-CG
   spends its plateau on (the pile's slowest pressure modes) go in the coarse solve instead: PPE
   iterations in the collapse 54 (SSOR) -> 22 at 2 mm and 75 -> 24 at 1.4 mm, each one mat-vec
-  plus the coarse work; a solve also pays the setup (M Z, E, E^-1: ~4 ms at 2 mm). The
+  plus the coarse work; a solve also pays the setup (M Z, E and its LU factors). The
   viscous system gains little (SSOR 9.9 / 47 -> 15.5 / 42 iterations in the collapse / the
   creeping phase). M Z is stored by rows (built in parallel) and (M Z)^T stands in for Z^T M,
   which differ next to the end of a mirror wall: inside A-DEF2 that only perturbs the
   preconditioner (projecting the search directions with it, Saad et al.'s form, diverges), and
-  the Polak-Ribiere beta keeps the CG going under it. E^-1 is formed by NumPy (LU) once
-  per solve. The caller keeps a singular system (a closed domain's PPE) on SSOR; an aggregate
-  overflow or a singular E falls back to SSOR.
+  the Polak-Ribiere beta keeps the CG going under it. E is factored (LU without pivoting, f64,
+  in a serial kernel) once per solve and each coarse solve is two triangular solves. The caller
+  keeps a singular system (a closed domain's PPE) on SSOR; an aggregate overflow or a pivot that
+  is not positive falls back to SSOR.
 
 Unknowns are vectors of dimension D (1 for pressure, 2 for velocity): one CG over all D*N values.
 """
 
 import math
 
-import numpy as np
 import taichi as ti
 
 PRECONDITIONERS = {"none": 0, "jacobi": 1, "ssor": 2, "deflated": 3}
-KMAX = 400   # coarse unknowns (aggregates x dim) at most: E^-1 is a dense NumPy inverse
+KMAX = 400   # coarse unknowns (aggregates x dim) at most: E is factored dense
 NS = 9       # aggregates a row of M Z touches at most (aggregate edge >= 2 supports)
 
 
@@ -85,11 +92,27 @@ class CG:
         self.D = ti.Matrix.field(dim, dim, float, shape=n)
         self.dt = ti.field(float, shape=n)               # D~_i = tr(D_i) / (dim omega)
         self.sq = ti.field(float, shape=n)               # sqrt(D~_i)
-        self.cs = ti.field(ti.i32, shape=(n, width))     # source unknown
-        self.cr = ti.field(ti.i32, shape=(n, width))     # image slot whose rule A applies, -1: identity
-        self.cw = ti.field(float, shape=(n, width))      # weight w_ik (the block is -w_ik A_k)
+        # couplings in CSR, one record (source, weight[, rule]) per coupling: all rows' lower parts
+        # in row order, then all upper parts; each sweep streams its part front to back
+        self.cs = ti.field(ti.i32)      # source unknown
+        self.cw = ti.field(float)       # weight w_ik (the block is -w_ik A_k)
+        if dim > 1:
+            self.cr = ti.field(ti.i32)  # image slot whose rule A applies, -1: identity
+            ti.root.dense(ti.i, n * width).place(self.cs, self.cw, self.cr)
+        else:
+            ti.root.dense(ti.i, n * width).place(self.cs, self.cw)
         self.n_lo = ti.field(ti.i32, shape=n)
         self.n_up = ti.field(ti.i32, shape=n)
+        self.n_lr = ti.field(ti.i32, shape=n)         # ... of them with a rule (dim > 1)
+        self.n_ur = ti.field(ti.i32, shape=n)
+        # row i's lower couplings: [lo_ptr[i], lo_ptr[i + 1]), those with a rule A_k last, from
+        # lr_ptr[i]; the upper ones likewise (up_ptr, ur_ptr). The rule couplings (mirrors, a few %)
+        # have a loop of their own: a branch on the rule inside the one loop made every coupling
+        # ~4x slower (13 vs 3.6 ns, the test's micro-benchmark on an Intel Xeon)
+        self.lo_ptr = ti.field(ti.i32, shape=n + 1)
+        self.lr_ptr = ti.field(ti.i32, shape=n)
+        self.up_ptr = ti.field(ti.i32, shape=n + 1)
+        self.ur_ptr = ti.field(ti.i32, shape=n)
         self.residual = ti.field(float, shape=())
         self.iterations = 0
         self.coarse = 0            # coarse unknowns of the last deflated solve (0: none)
@@ -106,54 +129,93 @@ class CG:
             self.n_mz = ti.field(ti.i32, shape=n)
             # the coarse space in f64 whatever the fields' precision: E sums ~1,000 couplings per
             # entry, and in f32 the deflated CG stalled at a true residual of 1e-5
-            self.E = ti.field(ti.f64, shape=(KMAX, KMAX))
-            self.Einv = ti.field(ti.f64, shape=(KMAX, KMAX))
+            self.E = ti.field(ti.f64, shape=(KMAX, KMAX))   # E, then its LU factors in place
             self.ec = ti.field(ti.f64, shape=KMAX)
             self.mu = ti.field(ti.f64, shape=KMAX)
 
     # ------------------------------------------------------------------ compaction (parallel)
+    @ti.func
+    def _row(self, i, d0, use_rule: ti.template(), write: ti.template()):
+        """Row i of M from the assembled table: the diagonal block and the coupling counts (lower,
+        lower with a rule, upper, upper with a rule); with ``write``, the couplings go to their
+        CSR slots."""
+        I = ti.Matrix.identity(float, self.dim)
+        D = d0 * I
+        lo, lr, up, ur = 0, 0, 0, 0
+        if self.fixed[i]:
+            D = I
+        else:
+            for k in range(self.nb.nn[i]):
+                j = self.nb.nbr[i, k]
+                s = self.st.src[j]
+                w = self.w[i, k]
+                D += w * I
+                rule = -1
+                if ti.static(use_rule and self.dim > 1):
+                    if j >= self.n:
+                        rule = j
+                if s == i:
+                    if rule >= 0:
+                        D -= w * self.rule(rule)
+                    else:
+                        D -= w * I
+                elif not self.fixed[s] and w != 0.0:  # w = 0 beyond the pair's own support
+                    slot = 0
+                    if s < i:
+                        if rule >= 0:
+                            if ti.static(write):
+                                slot = self.lr_ptr[i] + lr
+                            lr += 1
+                        else:
+                            if ti.static(write):
+                                slot = self.lo_ptr[i] + lo
+                            lo += 1
+                    else:
+                        if rule >= 0:
+                            if ti.static(write):
+                                slot = self.ur_ptr[i] + ur
+                            ur += 1
+                        else:
+                            if ti.static(write):
+                                slot = self.up_ptr[i] + up
+                            up += 1
+                    if ti.static(write):
+                        self.cs[slot] = s
+                        self.cw[slot] = w
+                        if ti.static(self.dim > 1):
+                            self.cr[slot] = rule
+        return D, lo, lr, up, ur
+
     @ti.kernel
     def _compact(self, d0: float, use_rule: ti.template(), omega: float):
-        I = ti.Matrix.identity(float, self.dim)
-        W = self.width
         for i in range(self.n):
-            D = d0 * I
-            lo, up = 0, 0
-            if self.fixed[i]:
-                D = I
-            else:
-                for k in range(self.nb.nn[i]):
-                    j = self.nb.nbr[i, k]
-                    s = self.st.src[j]
-                    w = self.w[i, k]
-                    D += w * I
-                    rule = -1
-                    if ti.static(use_rule):
-                        if j >= self.n:
-                            rule = j
-                    if s == i:
-                        if rule >= 0:
-                            D -= w * self.rule(rule)
-                        else:
-                            D -= w * I
-                    elif not self.fixed[s] and w != 0.0:  # w = 0 beyond the pair's own support
-                        slot = lo
-                        if s < i:
-                            lo += 1
-                        else:
-                            up += 1
-                            slot = W - up
-                        self.cs[i, slot] = s
-                        self.cr[i, slot] = rule
-                        self.cw[i, slot] = w
+            D, lo, lr, up, ur = self._row(i, d0, use_rule, False)
             self.D[i] = D
             d = D.trace() / self.dim
             if d <= 0.0:
                 d = 1.0
             self.dt[i] = d / omega
             self.sq[i] = ti.sqrt(d / omega)
-            self.n_lo[i] = lo
-            self.n_up[i] = up
+            self.n_lo[i] = lo + lr
+            self.n_lr[i] = lr
+            self.n_up[i] = up + ur
+            self.n_ur[i] = ur
+        ti.loop_config(serialize=True)
+        for i in range(self.n + 1):
+            if i == 0:
+                self.lo_ptr[0] = 0
+            else:
+                self.lo_ptr[i] = self.lo_ptr[i - 1] + self.n_lo[i - 1]
+        ti.loop_config(serialize=True)
+        for i in range(self.n + 1):
+            if i == 0:
+                self.up_ptr[0] = self.lo_ptr[self.n]
+            else:
+                self.up_ptr[i] = self.up_ptr[i - 1] + self.n_up[i - 1]
+        for i in range(self.n):
+            self.lr_ptr[i] = self.lo_ptr[i + 1] - self.n_lr[i]
+            self.ur_ptr[i] = self.up_ptr[i + 1] - self.n_ur[i]
+            self._row(i, d0, use_rule, True)
 
     @ti.func
     def rule(self, j):
@@ -165,27 +227,39 @@ class CG:
         return A
 
     @ti.func
-    def couple(self, i, k, v: ti.template()):
-        """w_ik A_k v[src]: minus the off-diagonal block of entry k of row i applied to v."""
-        y = v[self.cs[i, k]]
+    def _plain(self, k, v: ti.template()):
+        """w_ik v[src] for a coupling without a rule (A_k = I)."""
+        return self.cw[k] * v[self.cs[k]]
+
+    @ti.func
+    def _ruled(self, k, v: ti.template()):
+        """w_ik A_k v[src] for a coupling with a rule."""
+        return self.cw[k] * (self.rule(self.cr[k]) @ v[self.cs[k]])
+
+    @ti.func
+    def _sum(self, v: ti.template(), k0, kr, k1):
+        """Sum of the couplings k0 .. k1 - 1 applied to v (those from kr on with their rule)."""
+        acc = ti.zero(v[0])
+        for k in range(k0, kr):
+            acc += self._plain(k, v)
         if ti.static(self.dim > 1):
-            if self.cr[i, k] >= 0:
-                y = self.rule(self.cr[i, k]) @ y
-        return self.cw[i, k] * y
+            for k in range(kr, k1):
+                acc += self._ruled(k, v)
+        return acc
 
     @ti.func
     def lower_sum(self, i, v: ti.template()):
-        acc = ti.zero(v[i])
-        for k in range(self.n_lo[i]):
-            acc += self.couple(i, k, v)
-        return acc
+        kr = self.lo_ptr[i + 1]
+        if ti.static(self.dim > 1):
+            kr = self.lr_ptr[i]
+        return self._sum(v, self.lo_ptr[i], kr, self.lo_ptr[i + 1])
 
     @ti.func
     def upper_sum(self, i, v: ti.template()):
-        acc = ti.zero(v[i])
-        for k in range(self.width - self.n_up[i], self.width):
-            acc += self.couple(i, k, v)
-        return acc
+        kr = self.up_ptr[i + 1]
+        if ti.static(self.dim > 1):
+            kr = self.ur_ptr[i]
+        return self._sum(v, self.up_ptr[i], kr, self.up_ptr[i + 1])
 
     @ti.func
     def apply(self, i, v: ti.template()):
@@ -355,10 +429,10 @@ class CG:
             self.n_mz[i] = 0
             if self.agg[i] >= 0:
                 full += self._mz_add(i, self.agg[i], self.D[i])
-                for k in range(self.n_lo[i]):
-                    full += self._mz_add(i, self.agg[self.cs[i, k]], -self.block(i, k, I))
-                for k in range(self.width - self.n_up[i], self.width):
-                    full += self._mz_add(i, self.agg[self.cs[i, k]], -self.block(i, k, I))
+                for k in range(self.lo_ptr[i], self.lo_ptr[i + 1]):
+                    full += self._mz_add(i, self.agg[self.cs[k]], -self.block(k, I))
+                for k in range(self.up_ptr[i], self.up_ptr[i + 1]):
+                    full += self._mz_add(i, self.agg[self.cs[k]], -self.block(k, I))
         ti.loop_config(serialize=True)
         for r in range(K):
             for c in range(K):
@@ -376,12 +450,12 @@ class CG:
         return full
 
     @ti.func
-    def block(self, i, k, I):
-        """w_ik A_k as a dim x dim block (minus the off-diagonal block of entry k of row i)."""
-        B = self.cw[i, k] * I
+    def block(self, k, I):
+        """w_ik A_k as a dim x dim block (minus the off-diagonal block of coupling k)."""
+        B = self.cw[k] * I
         if ti.static(self.dim > 1):
-            if self.cr[i, k] >= 0:
-                B = self.cw[i, k] * self.rule(self.cr[i, k])
+            if self.cr[k] >= 0:
+                B = self.cw[k] * self.rule(self.cr[k])
         return B
 
     @ti.func
@@ -403,11 +477,17 @@ class CG:
                         self.ec[a * self.dim + r] -= ti.cast(self.r[j][r], ti.f64)
                     else:
                         self.ec[a * self.dim + r] += ti.cast(v[j][r], ti.f64)
-        for r in range(K):
-            acc = ti.cast(0.0, ti.f64)
-            for c in range(K):
-                acc += self.Einv[r, c] * self.ec[c]
+        for r in range(K):  # L y = c (unit lower triangle; y in mu)
+            acc = self.ec[r]
+            for c in range(r):
+                acc -= self.E[r, c] * self.mu[c]
             self.mu[r] = acc
+        for rr in range(K):  # U mu = y
+            r = K - 1 - rr
+            acc = self.mu[r]
+            for c in range(r + 1, K):
+                acc -= self.E[r, c] * self.mu[c]
+            self.mu[r] = acc / self.E[r, r]
 
     @ti.func
     def _prolong(self, i):
@@ -514,17 +594,28 @@ class CG:
         K = k * self.dim
         if K == 0 or self._deflation_setup(K):
             return 0
-        E = self.E.to_numpy()[:K, :K]
-        try:
-            Einv = np.linalg.inv(E)
-        except np.linalg.LinAlgError:
-            return 0
-        if not np.isfinite(Einv).all():
-            return 0
-        pad = np.zeros((KMAX, KMAX))
-        pad[:K, :K] = Einv
-        self.Einv.from_numpy(pad)
-        return K
+        return K if self._factor(K) else 0
+
+    @ti.kernel
+    def _factor(self, K: ti.i32) -> ti.i32:
+        """E = L U in place (Doolittle, no pivoting: E = Z^T M Z of a diagonally dominant M is
+        diagonally dominant, its pivots positive). Returns 0 for a pivot that is not positive and
+        finite (E singular or M not of that kind: the caller falls back to SSOR). In f64, serial;
+        ~1 ms for K = 200, where NumPy's inverse took 5-10 ms and two copies of the K x K block."""
+        ok = 1
+        ti.loop_config(serialize=True)
+        for k in range(K):
+            piv = self.E[k, k]
+            if ok and not (piv > 0.0 and piv < 1e300):
+                ok = 0
+            if ok:
+                for i in range(k + 1, K):
+                    l = self.E[i, k] / piv
+                    self.E[i, k] = l
+                    if l != 0.0:
+                        for j in range(k + 1, K):
+                            self.E[i, j] -= l * self.E[k, j]
+        return ok
 
     @ti.kernel
     def apply_to(self, v: ti.template(), out: ti.template(), d0: float, use_rule: ti.template()):
