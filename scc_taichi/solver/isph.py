@@ -100,6 +100,7 @@ class ISPH:
         self.ppe_ssor_estimate = 0
         self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
         self.du = ti.Vector.field(2, float, shape=n_f)    # scratch: velocity increments [m/s]
+        self.img_c = ti.Vector.field(2, float, shape=max(1, cap))  # scratch: images' constant velocity parts
         self.p_old = ti.field(float, shape=st.n_total)  # p^n of every slot (incremental projection)
         self.max_u = ti.field(float, shape=())
         self.max_a = ti.field(float, shape=())
@@ -186,7 +187,7 @@ class ISPH:
             self.state.u[i] += dt * self.acc[i]
 
     @ti.kernel
-    def _assemble_viscous(self, dt: float, shift: float, harmonic: ti.i32):
+    def _assemble_viscous(self, dt: float, shift: float, harmonic: ti.template()):
         """w_ik = -dt m (mu_i + mu_k) F_ik / rho^2 ; b_i = u*_i + sum_k w_ik (constant part of u_k).
         Initial guess x = u^n + dt a^{n-1}: the velocity the last step's acceleration predicts. At
         mu_0 the system is stiff (dt mu_0 / (rho h^2) ~ 1e5) and u** is close to u^{n+1}, not to u*
@@ -194,19 +195,24 @@ class ISPH:
         halves the CG iterations of a creeping flow (101 -> 47 per step, 2 mm slump at 23 s) and
         cuts those of the fast collapse by a third (15.8 -> 9.9), at the same tolerance."""
         c = -dt * self.mass / (self.rho * self.rho)
-        for i in range(self.state.n_fluid):
+        nf = self.state.n_fluid
+        for j in range(nf, nf + self.state.n_img[None]):
+            # an image's constant part (a loop of its own: the 2x2 product inside the branch of the
+            # neighbour loop below made that loop several times slower)
+            gs = shift * self.state.gn[j]
+            self.img_c[j - nf] = self.state.beta[j] + gs - self.state.A[j] @ gs
+        for i in range(nf):
             b = self.state.u[i]
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
                 mi, mj = self.state.mu[i], self.state.mu[j]
                 mu_sum = mi + mj
-                if harmonic:
+                if ti.static(harmonic):
                     mu_sum = 4.0 * mi * mj / (mi + mj)  # twice the harmonic mean
                 w = c * mu_sum * self.nbrs.F[i, k]
                 self.cg_u.w[i, k] = w
-                if j >= self.state.n_fluid:
-                    gs = shift * self.state.gn[j]
-                    b += w * (self.state.beta[j] + gs - self.state.A[j] @ gs)
+                if j >= nf:
+                    b += w * self.img_c[j - nf]
             self.cg_u.b[i] = b
             self.cg_u.x[i] = self.state.u_old[i] + dt * self.state.a_last[i]
             self.cg_u.fixed[i] = 0
@@ -217,7 +223,7 @@ class ISPH:
             self.state.u[i] = self.cg_u.x[i]
 
     @ti.kernel
-    def _assemble_ppe(self, dt: float, incremental: ti.i32) -> ti.i32:
+    def _assemble_ppe(self, dt: float, incremental: ti.template()) -> ti.i32:
         """Shao-Lo Laplacian: (A p)_i = sum_k w_ik (p_i - p_k), w_ik = -2 m F_ik / rho^2 >= 0, images
         p_k = p_src + cp_k. Solves A p^{n+1} = -div u**/dt (+ A p^n, incremental); the known parts
         go to b: b_i = -div u**_i / dt + sum_k w_ik cp_k (+ (A p^n)_i) ; x = p^n (warm start)."""
@@ -233,7 +239,7 @@ class ISPH:
                 div -= self.V * (self.state.u[i] - self.state.u[j]).dot(self.nbrs.gw[i, k])
                 if j >= self.state.n_fluid:
                     b += w * self.state.cp[j]
-                if incremental:
+                if ti.static(incremental):
                     b += w * (self.state.p[i] - self.state.p[j])
             self.cg_p.b[i] = ti.Vector([-div / dt + b])
             self.cg_p.fixed[i] = self.state.fs[i]
@@ -263,7 +269,7 @@ class ISPH:
             self.state.p[i] = p
 
     @ti.kernel
-    def _pressure_accel(self, inc: float, corrected: ti.i32):
+    def _pressure_accel(self, inc: float, corrected: ti.template()):
         """acc_i = (grad q / rho)_i for q = p - inc * p_old, either
         symmetric:  sum_k m (q_i + q_k)/rho^2 gW_ik  (the paper), or
         corrected:  (1/rho) L_i sum_k V (q_k - q_i) gW_ik  (exact for linear q)."""
@@ -274,11 +280,11 @@ class ISPH:
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
                 qj = self.state.p[j] - inc * self.p_old[j]
-                if corrected:
+                if ti.static(corrected):
                     gp += (self.V / self.rho) * (qj - qi) * self.nbrs.gw[i, k]
                 else:
                     gp += c * (qi + qj) * self.nbrs.gw[i, k]
-            if corrected:
+            if ti.static(corrected):
                 gp = self.nbrs.Lc[i] @ gp
             self.acc[i] = gp
 
