@@ -37,6 +37,7 @@ class NeighbourSearch:
         self.cell_of = ti.field(ti.i32, shape=n)
         self.rank = ti.field(ti.i32, shape=n)
         self.sorted = ti.field(ti.i32, shape=n)
+        self.xs = ti.Vector.field(2, float, shape=n)  # positions in the sorted order: the scans stream them
         self.nn = ti.field(ti.i32, shape=nf)
         self.nbr = ti.field(ti.i32, shape=(nf, self.width))
         self.gw = ti.Vector.field(2, float, shape=(nf, self.width))
@@ -49,9 +50,11 @@ class NeighbourSearch:
     # ------------------------------------------------------------------ grid
     @ti.func
     def cell_xy(self, x):
-        cx = ti.cast(ti.floor((x[0] - self.x0) / self.cell), ti.i32)
-        cy = ti.cast(ti.floor((x[1] - self.y0) / self.cell), ti.i32)
-        return cx, cy
+        """The cell of x; -1 or nx (ny) for a point off the grid, however far (or NaN): the cast of
+        a huge float to i32 would overflow, and a row range built from it read out of bounds."""
+        fx = ti.min(ti.max((x[0] - self.x0) / self.cell, -1.0), float(self.nx))
+        fy = ti.min(ti.max((x[1] - self.y0) / self.cell, -1.0), float(self.ny))
+        return ti.cast(ti.floor(fx), ti.i32), ti.cast(ti.floor(fy), ti.i32)
 
     @ti.kernel
     def _bin(self, n: ti.i32):
@@ -78,7 +81,9 @@ class NeighbourSearch:
             else:
                 self.cell_start[c] = self.cell_start[c - 1] + self.cell_count[c - 1]
         for i in range(n):
-            self.sorted[self.cell_start[self.cell_of[i]] + self.rank[i]] = i
+            s = self.cell_start[self.cell_of[i]] + self.rank[i]
+            self.sorted[s] = i
+            self.xs[s] = self.st.x[i]
 
     def bin(self):
         n = self.st.n_fluid + self.st.n_img[None]
@@ -97,6 +102,7 @@ class NeighbourSearch:
     # ------------------------------------------------------------------ smoothing lengths
     @ti.func
     def count_within(self, i, R):
+        """Neighbours of i (itself not counted) closer than R."""
         xi = self.st.x[i]
         cx, cy = self.cell_xy(xi)
         cnt = 0
@@ -105,10 +111,9 @@ class NeighbourSearch:
             if 0 <= ccy < self.ny:
                 s0, s1 = self.row_range(cx, ccy)
                 for s in range(s0, s1):
-                    j = self.sorted[s]
-                    if j != i and (xi - self.st.x[j]).norm_sqr() < R * R:
+                    if (xi - self.xs[s]).norm_sqr() < R * R:
                         cnt += 1
-        return cnt
+        return cnt - 1  # i's own slot is in the range
 
     @ti.kernel
     def _levels(self, dynamic: ti.i32):
@@ -133,6 +138,7 @@ class NeighbourSearch:
     def _table(self):
         self.overflow[None] = 0
         self.max_nn[None] = 0
+        R_max2 = self.cell * self.cell * (1.0 + 1e-6)  # the largest support (a hair over: rounding)
         for i in range(self.st.n_fluid):
             xi = self.st.x[i]
             li = self.st.lev[i]
@@ -144,14 +150,14 @@ class NeighbourSearch:
                 if 0 <= ccy < self.ny:
                     s0, s1 = self.row_range(cx, ccy)
                     for s in range(s0, s1):
-                        j = self.sorted[s]
-                        if j != i:
-                            rij = xi - self.st.x[j]
-                            r2 = rij.norm_sqr()
+                        rij = xi - self.xs[s]
+                        r2 = rij.norm_sqr()
+                        if r2 < R_max2 and r2 > 0.0:  # r2 > 0: not i itself
+                            j = self.sorted[s]
                             lj = self.st.lev[j]
                             hj = self.tab.h_tab[lj]
                             R = self.tab.support * ti.max(hi_, hj)
-                            if r2 < R * R and r2 > 0.0:
+                            if r2 < R * R:
                                 if k < self.width:
                                     r = ti.sqrt(r2)
                                     dw = self.tab.dwdr(li, r)
