@@ -123,7 +123,13 @@ def test_deflated_cg_steps_like_ssor_and_auto_switches():
 # ---------------------------------------------------------------------------------- hydrostatic
 def test_hydrostatic_tank_after_one_second():
     H, W, dx = 0.1, 0.1, 0.004
-    cfg = make_config({"type": "tank", "width": W, "fluid_height": H, "wall_height": 0.12}, WATER, {"dx": dx})
+    # Water does not damp the corrected gradient's free-surface mode (README, Stability): from the
+    # CGs' tolerance noise it grows ~2x per 0.1 s, and at the default tolerances its amplitude at
+    # 1 s ranged 8e-5 ... 1.5e-3 m/s over rounding-level variants of one solver (summation order,
+    # a 1 % change of ppe_tol). Tighter CG tolerances seed it less (2.8e-4 / 3.7e-4 m/s for two
+    # such variants), so that the speed test is on the state at rest, not on the seed's luck.
+    cfg = make_config({"type": "tank", "width": W, "fluid_height": H, "wall_height": 0.12}, WATER,
+                      {"dx": dx, "ppe_tol": 3e-6, "visc_tol": 1e-7})
     sim = _sim(cfg)  # the scene starts at rest with the hydrostatic pressure of the fill height H
 
     def inside(s):
