@@ -114,6 +114,8 @@ class CG:
         self.up_ptr = ti.field(ti.i32, shape=n + 1)
         self.ur_ptr = ti.field(ti.i32, shape=n)
         self.residual = ti.field(float, shape=())
+        if dim > 1:  # per image: a where its rule is a I, 2 for a genuine matrix (see _compact)
+            self.img_a = ti.field(float, shape=max(1, state.image_capacity))
         self.iterations = 0
         self.coarse = 0            # coarse unknowns of the last deflated solve (0: none)
         # deflation: aggregates on a square grid over the search bounds, edge >= 2 supports
@@ -151,15 +153,20 @@ class CG:
                 w = self.w[i, k]
                 D += w * I
                 rule = -1
+                wc = w  # the coupling's weight: w, or w a for a rule A = a I
                 if ti.static(use_rule and self.dim > 1):
                     if j >= self.n:
-                        rule = j
+                        a = self.img_a[j - self.n]
+                        if a > 1.5:
+                            rule = j
+                        else:
+                            wc = w * a
                 if s == i:
                     if rule >= 0:
                         D -= w * self.rule(rule)
                     else:
-                        D -= w * I
-                elif not self.fixed[s] and w != 0.0:  # w = 0 beyond the pair's own support
+                        D -= wc * I
+                elif not self.fixed[s] and wc != 0.0:  # w = 0 beyond the pair's own support
                     slot = 0
                     if s < i:
                         if rule >= 0:
@@ -181,13 +188,23 @@ class CG:
                             up += 1
                     if ti.static(write):
                         self.cs[slot] = s
-                        self.cw[slot] = w
+                        self.cw[slot] = wc
                         if ti.static(self.dim > 1):
                             self.cr[slot] = rule
         return D, lo, lr, up, ur
 
     @ti.kernel
     def _compact(self, d0: float, use_rule: ti.template(), omega: float):
+        if ti.static(use_rule and self.dim > 1):
+            # a rule that is a multiple of I (no slip -I, the paper's 0, a ghost's I) makes a plain
+            # coupling of weight w a (2: a genuine matrix, a free-slip reflection): in the creeping
+            # slump most particles see the no-slip floor's images
+            for j in range(self.st.n_img[None]):
+                A = self.st.A[self.n + j]
+                a = 2.0
+                if A[0, 1] == 0.0 and A[1, 0] == 0.0 and A[0, 0] == A[1, 1]:
+                    a = A[0, 0]
+                self.img_a[j] = a
         for i in range(self.n):
             D, lo, lr, up, ur = self._row(i, d0, use_rule, False)
             self.D[i] = D
