@@ -15,6 +15,18 @@ import taichi as ti
 from .kernels import N_LEVELS, KernelTable
 
 
+@ti.func
+def exclusive_scan(count: ti.template(), out: ti.template(), n, start):
+    """out[k] = start + count[0] + ... + count[k - 1] for k = 0 .. n (serial, in order: a top-level
+    loop of the calling kernel)."""
+    ti.loop_config(serialize=True)
+    for k in range(n + 1):
+        if k == 0:
+            out[0] = start
+        else:
+            out[k] = out[k - 1] + count[k - 1]
+
+
 @ti.data_oriented
 class NeighbourSearch:
     def __init__(self, state, table: KernelTable, bounds, width: int, n_min: int, dynamic_h: bool, volume: float):
@@ -74,12 +86,7 @@ class NeighbourSearch:
 
     @ti.kernel
     def _scan_scatter(self, n: ti.i32):
-        ti.loop_config(serialize=True)
-        for c in range(self.n_cells + 1):
-            if c == 0:
-                self.cell_start[0] = 0
-            else:
-                self.cell_start[c] = self.cell_start[c - 1] + self.cell_count[c - 1]
+        exclusive_scan(self.cell_count, self.cell_start, self.n_cells, 0)
         for i in range(n):
             s = self.cell_start[self.cell_of[i]] + self.rank[i]
             self.sorted[s] = i

@@ -64,6 +64,8 @@ import math
 
 import taichi as ti
 
+from ..neighbors import exclusive_scan
+
 PRECONDITIONERS = {"none": 0, "jacobi": 1, "ssor": 2, "deflated": 3}
 KMAX = 400   # coarse unknowns (aggregates x dim) at most: E is factored dense
 NS = 9       # aggregates a row of M Z touches at most (aggregate edge >= 2 supports)
@@ -217,18 +219,8 @@ class CG:
             self.n_lr[i] = lr
             self.n_up[i] = up + ur
             self.n_ur[i] = ur
-        ti.loop_config(serialize=True)
-        for i in range(self.n + 1):
-            if i == 0:
-                self.lo_ptr[0] = 0
-            else:
-                self.lo_ptr[i] = self.lo_ptr[i - 1] + self.n_lo[i - 1]
-        ti.loop_config(serialize=True)
-        for i in range(self.n + 1):
-            if i == 0:
-                self.up_ptr[0] = self.lo_ptr[self.n]
-            else:
-                self.up_ptr[i] = self.up_ptr[i - 1] + self.n_up[i - 1]
+        exclusive_scan(self.n_lo, self.lo_ptr, self.n, 0)
+        exclusive_scan(self.n_up, self.up_ptr, self.n, self.lo_ptr[self.n])
         for i in range(self.n):
             self.lr_ptr[i] = self.lo_ptr[i + 1] - self.n_lr[i]
             self.ur_ptr[i] = self.up_ptr[i + 1] - self.n_ur[i]
