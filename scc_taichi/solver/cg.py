@@ -107,10 +107,10 @@ class CG:
         self.n_up = ti.field(ti.i32, shape=n)
         self.n_lr = ti.field(ti.i32, shape=n)         # ... of them with a rule (dim > 1)
         self.n_ur = ti.field(ti.i32, shape=n)
-        # row i's lower couplings: [lo_ptr[i], lo_ptr[i + 1]), those with a rule A_k last, from
-        # lr_ptr[i]; the upper ones likewise (up_ptr, ur_ptr). The rule couplings (mirrors, a few %)
-        # have a loop of their own: a branch on the rule inside the one loop made every coupling
-        # ~4x slower (13 vs 3.6 ns, the test's micro-benchmark on an Intel Xeon)
+        # row i's lower couplings: [lo_ptr[i], lo_ptr[i + 1]), those with a matrix rule A_k last,
+        # from lr_ptr[i]; the upper ones likewise (up_ptr, ur_ptr). The matrix-rule couplings
+        # (free-slip mirrors, a few %) have a loop of their own: a branch on the rule inside the one
+        # loop made every coupling ~4x slower (13 vs 3.6 ns in a micro-benchmark on an Intel Xeon)
         self.lo_ptr = ti.field(ti.i32, shape=n + 1)
         self.lr_ptr = ti.field(ti.i32, shape=n)
         self.up_ptr = ti.field(ti.i32, shape=n + 1)
