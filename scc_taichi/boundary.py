@@ -106,6 +106,22 @@ class Boundary:
         self.active = ti.field(ti.i32, shape=self.nw)
         self.hits = ti.field(ti.i32, shape=self.nw)  # images each wall made in the last build
         self.wrule = ti.field(ti.i32, shape=self.nw)
+        # the walls' schedules, in f64: wa, wb, wv, active at time t come from them (set_time)
+        self.n_walls = len(self.walls)
+        self.w_a0 = ti.Vector.field(2, ti.f64, shape=self.nw)
+        self.w_b0 = ti.Vector.field(2, ti.f64, shape=self.nw)
+        self.w_v0 = ti.Vector.field(2, ti.f64, shape=self.nw)
+        self.w_t0 = ti.field(ti.f64, shape=self.nw)
+        self.w_t1 = ti.field(ti.f64, shape=self.nw)
+        sched = np.zeros((5, self.nw, 2))
+        for k, w in enumerate(self.walls):
+            sched[0, k], sched[1, k], sched[2, k] = w.a, w.b, w.velocity
+            sched[3, k] = w.t_start, min(w.t_stop, 1e300)
+        self.w_a0.from_numpy(sched[0])
+        self.w_b0.from_numpy(sched[1])
+        self.w_v0.from_numpy(sched[2])
+        self.w_t0.from_numpy(sched[3, :, 0].copy())
+        self.w_t1.from_numpy(sched[3, :, 1].copy())
         self.wrule.from_numpy(np.array([RULES[w.rule or default_rule] for w in self.walls] + [0] * (self.nw - len(self.walls)), np.int32))
         self.circles = list(circles)
         self.nc = max(1, len(self.circles))
@@ -126,19 +142,23 @@ class Boundary:
         self.set_time(0.0)
 
     def set_time(self, t: float):
-        r = np_real()
-        a = np.zeros((self.nw, 2), r)
-        b = np.zeros((self.nw, 2), r)
-        v = np.zeros((self.nw, 2), r)
-        on = np.zeros(self.nw, np.int32)
-        for k, w in enumerate(self.walls):
-            a[k], b[k] = w.endpoints(t)
-            v[k] = w.velocity_at(t)
-            on[k] = 1
-        self.wa.from_numpy(a)
-        self.wb.from_numpy(b)
-        self.wv.from_numpy(v)
-        self.active.from_numpy(on)
+        """Wall endpoints, velocities and flags at time t (one kernel: four from_numpy calls cost
+        ~1 ms a step on a slow CPU)."""
+        self._set_time(t)
+
+    @ti.kernel
+    def _set_time(self, t: ti.f64):
+        for k in range(self.nw):
+            on = 1 if k < self.n_walls else 0
+            t0, t1 = self.w_t0[k], self.w_t1[k]
+            moved = ti.min(ti.max(t - t0, 0.0), t1 - t0)
+            v = ti.cast(self.w_v0[k], ti.f64)
+            self.wa[k] = ti.cast(self.w_a0[k] + v * moved, float)
+            self.wb[k] = ti.cast(self.w_b0[k] + v * moved, float)
+            self.wv[k] = ti.Vector([0.0, 0.0])
+            if t0 <= t < t1:
+                self.wv[k] = ti.cast(v, float)
+            self.active[k] = on
 
     @ti.func
     def normal(self, w):
@@ -362,8 +382,7 @@ class Boundary:
 
     def walls_in_contact(self) -> list[bool]:
         """Which walls mirrored at least one fluid particle in the last build (within R of the fluid)."""
-        h = self.hits.to_numpy()
-        return [bool(h[k]) for k in range(len(self.walls))]
+        return [bool(self.hits[k]) for k in range(len(self.walls))]
 
     def build(self) -> int:
         """Rebuild every image from the fluid. Returns how many did not fit (0 when all is well)."""
