@@ -3,6 +3,8 @@
     python -m benchmarks.speed                # everything; writes benchmarks/results/speed.json
     python -m benchmarks.speed --no-full      # skip the run to rest (start-up and step cost only;
                                               # the last run to rest stays in the JSON)
+    python -m benchmarks.speed --full-from outputs/slump_...   # the run-to-rest figures from a
+                                              # finished `python main.py --config configs/slump.json`
 
 Figures:
 - the whole default run as a user starts it (frames and GIFs included): wall time to rest, steps,
@@ -67,8 +69,23 @@ def full_run() -> dict:
 
     cfg = config.load(CONFIG, ["run.progress_interval=0"])
     res = app.run(cfg, str(ROOT / "outputs" / "benchmarks"), log=lambda *a: None)
-    s = res.summary
-    with open(res.run_dir / "timeseries.csv") as f:
+    return run_figures(res.run_dir, res.summary)
+
+
+def run_figures(run_dir, summary: dict | None = None) -> dict:
+    """The run-to-rest figures of a finished run folder of the default config."""
+    from pathlib import Path
+
+    run_dir = Path(run_dir)
+    s = summary or json.loads((run_dir / "summary.json").read_text())
+    used = json.loads((run_dir / "config.json").read_text())
+    default = json.loads(CONFIG.read_text())
+    for sec in ("scene", "material", "numerics"):
+        for k, v in default.get(sec, {}).items():
+            if used.get(sec, {}).get(k) != v:
+                raise SystemExit(f"--full-from: {run_dir} is not a run of {CONFIG.name} ({sec}.{k} = "
+                                 f"{used.get(sec, {}).get(k)!r}, the config has {v!r})")
+    with open(run_dir / "timeseries.csv") as f:
         first3 = [r for r in csv.DictReader(f) if float(r["time"]) <= 3.0]
     w3 = float(first3[-1]["wall_s"]) / float(first3[-1]["time"]) if first3 else None
     n = s["particles"] * s["steps"]
@@ -81,7 +98,7 @@ def full_run() -> dict:
             "visc_it_per_step": s["cg_iterations_per_step"]["viscous"],
             **_stage_ms(s["stage_seconds"], s["steps"]), "first_step_s": s["first_step_s"],
             "final_spread_m": s["final_spread_m"], "spread_rel_diff": s["spread_relative_difference"],
-            "run_dir": str(res.run_dir)}
+            "run_dir": str(run_dir)}
 
 
 def step_cost(dx_mm: float, window: float) -> dict:
@@ -115,9 +132,12 @@ def step_cost(dx_mm: float, window: float) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--no-full", action="store_true", help="skip the default run to rest")
+    ap.add_argument("--full-from", metavar="RUN_DIR", help="take the run to rest from this finished run folder "
+                    "of configs/slump.json instead of running it")
     ap.add_argument("--window", type=float, default=0.25, help="simulated seconds of the step-cost runs")
     ap.add_argument("--dx", type=float, nargs="*", default=[4.0, 2.8, 2.0, 1.4], help="step-cost resolutions [mm]")
     a = ap.parse_args(argv)
+    full_from = run_figures(a.full_from) if a.full_from else None  # checked before the long part
     out = {"machine": machine(), "config": str(CONFIG.relative_to(ROOT))}
     prev = {}
     if a.no_full:  # keep the last run to rest, if there is one
@@ -147,7 +167,7 @@ def main(argv=None):
         if "full" in prev:
             out["full"] = prev["full"]
     else:
-        out["full"] = full_run()
+        out["full"] = full_from or full_run()
         print(table([out["full"]], ["status", "t_rest_s", "wall_s", "steps", "mean_dt_ms", "wall_s_per_sim_s",
                                     "wall_s_per_sim_s_first_3s", "us_per_particle_step", "ppe_it_per_step",
                                     "visc_it_per_step", *[f"{k}_ms" for k in STAGES], "final_spread_m"]))
