@@ -139,6 +139,7 @@ class Boundary:
         self.n_circles = len(self.circles)
         self.near = ti.field(ti.i32, shape=(state.n_fluid, MAX_NEAR_WALLS))
         self.n_near_over = ti.field(ti.i32, shape=())
+        self.n_clamped = ti.field(ti.i32, shape=())  # particles keep_out moved out to d_min (summed)
         self.set_time(0.0)
 
     def set_time(self, t: float):
@@ -313,10 +314,15 @@ class Boundary:
                     ti.atomic_add(self.st.overflow[None], 1)
 
     @ti.kernel
-    def keep_out(self, t_old: float, t_new: float) -> ti.i32:
+    def keep_out(self, t_old: float, t_new: float, d_min: float) -> ti.i32:
         """Safety net: a fluid particle whose step took it across a wall (the side of the wall's
         line changed while its foot stayed on the segment) is reflected back to the side it came
-        from, and its normal velocity set to the wall's. Returns how many were put back."""
+        from, and its normal velocity set to the wall's. Returns how many were put back.
+        A particle closer than ``d_min`` to a wall (or a bar's surface) is moved out to ``d_min``
+        and loses its normal velocity towards the wall (counted in ``n_clamped``): at distance d
+        its mirror image stands 2 d away, and as d -> 0 the two merge into one doubled point that
+        neither the PPE nor the shifting pushes apart, while its neighbours are pushed away from it
+        (a void opens on the wall, which the free-surface test then takes for surface)."""
         n_fixed = 0
         for i in range(self.st.n_fluid):
             for w in range(self.nw):
@@ -329,22 +335,36 @@ class Boundary:
                     d0 = (self.st.x_old[i] - a0).dot(n)
                     d1 = (self.st.x[i] - a1).dot(n)
                     s = (self.st.x[i] - a1).dot(ab) / ab.norm_sqr()
-                    if d0 * d1 < 0.0 and 0.0 <= s <= 1.0:
-                        self.st.x[i] -= 2.0 * d1 * n
-                        u = self.st.u[i]
-                        self.st.u[i] = u - (u - v).dot(n) * n
-                        n_fixed += 1
+                    if 0.0 <= s <= 1.0:
+                        if d0 * d1 < 0.0:
+                            self.st.x[i] -= 2.0 * d1 * n
+                            d1 = -d1
+                            u = self.st.u[i]
+                            self.st.u[i] = u - (u - v).dot(n) * n
+                            n_fixed += 1
+                        if ti.abs(d1) < d_min:
+                            side = 1.0 if d1 > 0.0 or (d1 == 0.0 and d0 > 0.0) else -1.0
+                            self.st.x[i] += (side * d_min - d1) * n
+                            u = self.st.u[i]
+                            un = (u - v).dot(n) * side
+                            if un < 0.0:
+                                self.st.u[i] = u - un * side * n
+                            ti.atomic_add(self.n_clamped[None], 1)
             for c in range(self.n_circles):
                 rc = self.st.x[i] - self.cc[c]
                 dist = rc.norm()
-                if dist < self.ca[c]:
+                if dist < self.ca[c] + d_min:
                     n = rc / ti.max(dist, 1e-12)
-                    self.st.x[i] = self.cc[c] + (2.0 * self.ca[c] - dist) * n
+                    if dist < self.ca[c]:
+                        n_fixed += 1
+                        dist = 2.0 * self.ca[c] - dist
+                    else:
+                        ti.atomic_add(self.n_clamped[None], 1)
+                    self.st.x[i] = self.cc[c] + ti.max(dist, self.ca[c] + d_min) * n
                     u = self.st.u[i]
                     un = u.dot(n)
                     if un < 0.0:
                         self.st.u[i] = u - un * n
-                    n_fixed += 1
         return n_fixed
 
     @ti.kernel

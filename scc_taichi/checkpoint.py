@@ -24,7 +24,7 @@ VERSION = 1
 def save(run_dir: Path, sim, loop_state: dict) -> None:
     st = sim.state
     nf = st.n_fluid
-    arrays = {k: getattr(st, k).to_numpy()[:nf] for k in ("x", "u", "p", "pid", "a_last")}
+    arrays = {k: getattr(st, k).to_numpy()[:nf] for k in ("x", "u", "p", "pid", "a_last", "fs")}
     buf = _io.BytesIO()
     np.savez(buf, **arrays)
     io.atomic_write_bytes(Path(run_dir) / NPZ, buf.getvalue())
@@ -50,8 +50,9 @@ def load(run_dir: Path) -> tuple[dict, dict]:
         meta = json.loads((run_dir / META).read_text())
         with np.load(run_dir / NPZ) as z:
             arrays = {k: z[k] for k in ("x", "u", "p", "pid")}
-            if "a_last" in z:  # the viscous CG's predictor (absent from checkpoints before it)
-                arrays["a_last"] = z["a_last"]
+            for k in ("a_last", "fs"):  # the viscous CG's predictor, the free-surface flags (older
+                if k in z:              # checkpoints lack them)
+                    arrays[k] = z[k]
     except (OSError, ValueError, KeyError) as e:
         raise CheckpointError(f"--resume: the checkpoint in {run_dir} cannot be read ({e.__class__.__name__})") from None
     if meta.get("version") != VERSION:
@@ -71,6 +72,8 @@ def restore(sim, arrays: dict, meta: dict) -> None:
     st.pid.from_numpy(pid)
     if "a_last" in arrays:
         st.a_last.from_numpy(arrays["a_last"].astype(np_real()))
+    if "fs" in arrays:
+        st.fs.from_numpy(arrays["fs"].astype(np.int32))
     sim.t, sim.step_count, sim.dt = float(meta["t"]), int(meta["step"]), float(meta["dt"])
     sim.timings.update(meta["timings"])
     sim.cg_shortfalls.update(meta["cg_shortfalls"])

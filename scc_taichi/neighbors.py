@@ -183,10 +183,19 @@ class NeighbourSearch:
             ti.atomic_max(self.max_nn[None], k)
 
     @ti.kernel
-    def _div_r(self, threshold: float):
+    def _div_r(self, threshold: float, margin: float):
         """div r = trace M with M = sum_j V (r_j - r_i) (x) gW_ij (M = I in a full support), the
         free-surface flag (div r < threshold and an empty scan cone), and the correction L = (M^T)^-1 that makes gradients exact for linear
-        fields (Bonet & Lok 1999); L = I where M is near singular."""
+        fields (Bonet & Lok 1999); L = I where M is near singular.
+
+        Hysteresis (margin > 0): the flag of the last step (``fs``) biases both tests, so that a
+        particle near either limit does not flip every few steps: a surface particle stays one while
+        div r < threshold + margin and the narrower cone (half-angle 40 deg, 0.9 of the scan radius)
+        is empty; an interior particle becomes one only where div r < threshold - margin and the
+        wider cone (50 deg, 1.1 of the radius) is empty. A flip sets p from ~rho g dx to 0 (or
+        back) on one particle, and the projection turns that jump into a velocity kick of
+        dt dp / (rho dx): at the creeping phase's dt = 20 ms, 0.1-0.6 m/s, which then cuts the
+        CFL step for everyone. margin = 0: the plain tests."""
         for i in range(self.st.n_fluid):
             M = ti.Matrix.zero(float, 2, 2)
             for k in range(self.nn[i]):
@@ -194,8 +203,18 @@ class NeighbourSearch:
                 M += self.V * (self.st.x[j] - self.st.x[i]).outer_product(self.gw[i, k])
             d = M.trace()
             self.st.div_r[i] = d
+            was = self.st.fs[i]
+            cos_c, rad = 0.7071, self.scan_radius
+            lim = threshold
+            if margin > 0.0:
+                if was:
+                    cos_c, rad, lim = 0.7660, 0.9 * self.scan_radius, threshold + margin
+                else:
+                    cos_c, rad, lim = 0.6428, 1.1 * self.scan_radius, threshold - margin
             surface = 0
-            if d < threshold:
+            if margin > 0.0 and was and d < lim:
+                surface = 1
+            elif d < lim:
                 # scan test (after Marrone et al. 2010): a true surface particle has no neighbour
                 # in the 45-degree cone along its outward normal -grad C within 2 h_0; a particle
                 # beside an interior void does.
@@ -207,7 +226,7 @@ class NeighbourSearch:
                 for k in range(self.nn[i]):
                     rji = self.st.x[self.nbr[i, k]] - self.st.x[i]
                     r = rji.norm()
-                    if r < self.scan_radius and rji.dot(n) > 0.7071 * r:
+                    if r < rad and rji.dot(n) > cos_c * r:
                         surface = 0
             self.st.fs[i] = surface
             det = M.determinant()
@@ -216,10 +235,10 @@ class NeighbourSearch:
                 Lc = M.transpose().inverse()
             self.Lc[i] = Lc
 
-    def build(self, fs_threshold: float):
+    def build(self, fs_threshold: float, fs_margin: float = 0.0):
         """Bin, set levels, fill the table and mark the free surface. Returns (outside, overflow)."""
         outside = self.bin()
         self._levels(1 if self.dynamic_h else 0)
         self._table()
-        self._div_r(fs_threshold)
+        self._div_r(fs_threshold, fs_margin)
         return outside, self.overflow[None]

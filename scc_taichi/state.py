@@ -78,6 +78,7 @@ class ParticleState:
             pp[:nf] = p
         self.p.from_numpy(pp)
         self.a_last.fill(0.0)
+        self.fs.fill(0)
         self._init_fluid()
 
     # ------------------------------------------------------------------ views for output
@@ -90,7 +91,7 @@ class ParticleState:
     def permute_fluid(self, order: np.ndarray):
         """Reorder the fluid slots (cell sort for memory locality); persistent fields only."""
         nf = self.n_fluid
-        for name in ("x", "u", "p", "pid", "a_last"):
+        for name in ("x", "u", "p", "pid", "a_last", "fs"):
             f = getattr(self, name)
             a = f.to_numpy()
             a[:nf] = a[:nf][order]

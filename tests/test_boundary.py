@@ -104,7 +104,7 @@ def test_particle_inside_a_bar_is_put_back_outside():
     x = st.x.to_numpy()
     st.x_old.from_numpy(x[: st.n_fluid])
     st.u.from_numpy(np.tile([[-0.5, 0.1]], (st.n_total, 1)).astype(np.float32))
-    assert b.keep_out(0.0, 0.001) == 1
+    assert b.keep_out(0.0, 0.001, 0.0) == 1
     xn = st.x.to_numpy()[0]
     assert np.linalg.norm(xn) == pytest.approx(0.008, abs=1e-6)
     assert st.u.to_numpy()[0][0] >= 0.0  # the inward normal velocity is removed
@@ -127,3 +127,49 @@ def test_repulsive_wall_foil_pushes_out_and_makes_no_images():
     q = r0 / (0.3 * dx)
     assert u[0, 0] == 0.0 and u[0, 1] == pytest.approx(1e-4 * D * (q**12 - q**4) / (0.3 * dx), rel=1e-4)
     assert np.all(u[1] == 0.0)
+
+
+def _after_keep_out(x_old, x_new, u, walls, d_min, circles=()):
+    st = ParticleState(len(x_new), 64)
+    st.load(np.asarray(x_new, np.float32), u=np.asarray(u, np.float32))
+    st.x_old.from_numpy(np.asarray(x_old, np.float32))
+    b = Boundary(st, walls, 0.01, "no_slip", 1000.0, (0.0, -9.81), circles=circles)
+    b.set_time(0.0)
+    crossed = b.keep_out(0.0, 0.0, d_min)
+    nf = st.n_fluid
+    return crossed, int(b.n_clamped[None]), st.x.to_numpy()[:nf], st.u.to_numpy()[:nf]
+
+
+def test_keep_out_moves_a_particle_too_close_to_a_wall_out_to_the_least_distance():
+    floor = [Wall((0.0, 0.0), (1.0, 0.0))]
+    d_min = 0.0005
+    # on the wall, a hair above it, at the limit's far side, and across it (reflected, then clamped)
+    x_old = [[0.2, 0.001], [0.4, 0.001], [0.6, 0.001], [0.8, 0.001]]
+    x_new = [[0.2, 0.0], [0.4, 1e-9], [0.6, 0.0007], [0.8, -0.0001]]
+    u = [[0.1, -0.05], [0.1, -0.05], [0.1, -0.05], [0.1, -0.05]]
+    crossed, clamped, x, v = _after_keep_out(x_old, x_new, u, floor, d_min)
+    assert crossed == 1 and clamped == 3
+    np.testing.assert_allclose(x[:, 1], [d_min, d_min, 0.0007, d_min], atol=1e-9)
+    np.testing.assert_allclose(x[:, 0], [0.2, 0.4, 0.6, 0.8], atol=1e-7)
+    # the moved ones lose their velocity into the wall and keep the tangential part
+    np.testing.assert_allclose(v[[0, 1, 3]], [[0.1, 0.0]] * 3, atol=1e-7)
+    np.testing.assert_allclose(v[2], [0.1, -0.05], atol=1e-7)
+    # d_min = 0: only the crossing is put back, as before
+    crossed, clamped, x, _ = _after_keep_out(x_old, x_new, u, floor, 0.0)
+    assert crossed == 1 and clamped == 0
+    np.testing.assert_allclose(x[:, 1], [0.0, 1e-9, 0.0007, 0.0001], atol=1e-9)
+
+
+def test_keep_out_clamps_on_the_side_the_particle_is_on_and_around_bars():
+    from scc_taichi.boundary import Circle
+
+    gate = [Wall((0.5, 0.0), (0.5, 1.0))]  # fluid on both sides of a two-sided wall
+    crossed, clamped, x, _ = _after_keep_out([[0.49, 0.3], [0.51, 0.3]], [[0.4999, 0.3], [0.5002, 0.3]],
+                                             [[0.0, 0.0], [0.0, 0.0]], gate, 0.001)
+    assert crossed == 0 and clamped == 2
+    np.testing.assert_allclose(x[:, 0], [0.499, 0.501], atol=1e-7)
+    bar = [Circle((0.3, 0.3), 0.01)]
+    crossed, clamped, x, v = _after_keep_out([[0.3, 0.3115]], [[0.3, 0.3102]], [[0.0, -0.2]], [], 0.0005, bar)
+    assert crossed == 0 and clamped == 1
+    np.testing.assert_allclose(x[0], [0.3, 0.3105], atol=1e-7)
+    np.testing.assert_allclose(v[0], [0.0, 0.0], atol=1e-7)

@@ -74,3 +74,45 @@ def test_particles_outside_the_grid_are_reported():
     st.load(y)
     outside, _ = nb.build(1.5)
     assert outside == 1
+
+
+def _slab(dx=0.01, nx=24, ny=8):
+    """A lattice block (no walls): its outer ring is free surface, its inside is not."""
+    g = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij"), -1).reshape(-1, 2)
+    x = ((g + 0.5) * dx + 0.1).astype(np.float32)
+    st = ParticleState(len(x), 8)
+    st.load(x)
+    tab = K.KernelTable("quintic", 1.2 * dx, 1.2 * dx)
+    nb = NeighbourSearch(st, tab, (0.0, 0.5, 0.0, 0.3), 120, 1, False, dx * dx)
+    top = int(np.flatnonzero((g[:, 0] == nx // 2) & (g[:, 1] == ny - 1))[0])
+    ring = (g[:, 0] == 0) | (g[:, 0] == nx - 1) | (g[:, 1] == 0) | (g[:, 1] == ny - 1)
+    return st, nb, top, ring
+
+
+def test_free_surface_flag_keeps_its_last_value_within_the_hysteresis_band():
+    st, nb, i, ring = _slab()
+    nb.build(1.5)
+    d = float(st.div_r.to_numpy()[i])
+    assert d < 1.4
+    np.testing.assert_array_equal(st.fs.to_numpy(), ring.astype(np.int32))  # the outer ring, nothing inside
+    thr = d + 0.05  # d lies in (thr - margin, thr + margin) for margin 0.1
+    for was in (0, 1):
+        fs = st.fs.to_numpy()
+        fs[i] = was
+        st.fs.from_numpy(fs)
+        nb.build(thr, 0.1)
+        assert st.fs.to_numpy()[i] == was, f"a particle that was {was} flipped inside the band"
+    # out of the band both ways it follows div r: above thr + margin never surface, below thr - margin always
+    for thr_, expect in ((d - 0.11, 0), (d + 0.11, 1)):
+        for was in (0, 1):
+            fs = st.fs.to_numpy()
+            fs[i] = was
+            st.fs.from_numpy(fs)
+            nb.build(thr_, 0.1)
+            assert st.fs.to_numpy()[i] == expect, (thr_, was)
+    # margin 0: the plain test, whatever the last flag
+    fs = st.fs.to_numpy()
+    fs[i] = 0
+    st.fs.from_numpy(fs)
+    nb.build(thr, 0.0)
+    assert st.fs.to_numpy()[i] == 1

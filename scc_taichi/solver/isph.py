@@ -354,7 +354,7 @@ class ISPH:
         if over:
             raise SolverError(f"mirror-particle buffer full ({st.image_capacity} slots, {over} more needed) "
                               f"at t = {self.t:.4f} s; raise numerics.image_capacity_factor")
-        outside, overflow = self.nbrs.build(num.free_surface_div_r)
+        outside, overflow = self.nbrs.build(num.free_surface_div_r, num.free_surface_hysteresis)
         if outside:
             raise SolverError(f"{outside} particle(s) left the domain {self._fmt_bounds()} at t = {self.t:.4f} s"
                               f"{self._where_bad()}")
@@ -426,7 +426,7 @@ class ISPH:
                         min(1.95, num.free_surface_div_r + 0.3), float(self.max_u[None]))
         if self.scene.walls or self.scene.circles:
             self.bnd.set_time(self.t + dt)
-            self.wall_corrections += self.bnd.keep_out(self.t, self.t + dt)
+            self.wall_corrections += self.bnd.keep_out(self.t, self.t + dt, num.wall_min_distance * self.dx)
         if self.scene.periodic_x is not None:
             self.bnd.wrap()
         if self.bad[None]:
