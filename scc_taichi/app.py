@@ -2,8 +2,8 @@
 
 At rest (``run.stop_at_rest``): after ``rest_min_time`` and once the scene allows it (the slump
 cone has cleared the concrete), the largest particle speed is below ``rest_speed`` and the
-scene's front (the slump spread) has moved less than ``rest_front_speed * rest_window`` over the
-last ``rest_window`` seconds.
+scene's front (the slump spread) has stayed within ``rest_front_speed * rest_window`` over the
+last ``rest_window`` seconds (the range of every sample in that window, not only its two ends).
 """
 import math
 import signal
@@ -228,7 +228,7 @@ def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | Non
                "us_per_particle_step": 1e6 * sum(sim.timings.values()) / max(1, sim.step_count * sim.state.n_fluid),
                "stage_seconds": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
                "cg_iterations_per_step": {k: v / max(1, sim.step_count) for k, v in sim.cg_iterations.items()},
-               "wall_corrections": sim.wall_corrections,
+               "wall_corrections": sim.wall_corrections, "steps_redone": sim.redos,
                "renderer": renderer.backend if renderer else None}
     summary.update(mets.summary(rows, snap))
     if rows:
@@ -261,9 +261,12 @@ def _at_rest(cfg, mets, snap, row, fronts, t) -> bool:
     if row["max_speed"] >= r.rest_speed:
         return False
     if fronts:
-        old = [f for (tt, f) in fronts if tt <= t - r.rest_window]
-        if not old:
+        start = [k for k, (tt, _) in enumerate(fronts) if tt <= t - r.rest_window]
+        if not start:
             return False
-        if abs(fronts[-1][1] - old[-1]) > r.rest_front_speed * r.rest_window:
+        # every sample of the window, not only its ends: a front particle knocked back by a step
+        # can bring the front to where it was two seconds before while it still creeps
+        seen = [f for (_, f) in fronts[start[-1]:]]
+        if max(seen) - min(seen) > r.rest_front_speed * r.rest_window:
             return False
     return True

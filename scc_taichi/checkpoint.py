@@ -31,7 +31,7 @@ def save(run_dir: Path, sim, loop_state: dict) -> None:
     meta = {"version": VERSION, "t": sim.t, "step": sim.step_count, "dt": sim.dt, "particles": nf,
             "timings": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
             "cg_iterations": dict(sim.cg_iterations),
-            "wall_corrections": sim.wall_corrections,
+            "wall_corrections": sim.wall_corrections, "redos": sim.redos,
             "ppe_ssor_estimate": sim.ppe_ssor_estimate,
             "loop": loop_state}
     io.write_json(Path(run_dir) / META, meta)
@@ -79,5 +79,6 @@ def restore(sim, arrays: dict, meta: dict) -> None:
     sim.cg_shortfalls.update(meta["cg_shortfalls"])
     sim.cg_iterations.update(meta.get("cg_iterations", {}))
     sim.wall_corrections = int(meta["wall_corrections"])
+    sim.redos = int(meta.get("redos", 0))
     sim.ppe_ssor_estimate = meta.get("ppe_ssor_estimate", 0)
     sim.bnd.set_time(sim.t)

@@ -67,6 +67,9 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
           "by 5 deg and 10 % of its radius): no flicker of particles near the limit (0 = none)",
           lo=0.0, hi=0.5),
         P("cfl", 0.2, float, "-", "CFL number C in dt = C h_min / max|u|", lo=0.01, hi=1.0, lo_open=True),
+        P("cfl_redo", 2.5, float, "-",
+          "a step that ends with max|u| dt / h_min above cfl_redo * cfl is taken again with a shorter "
+          "dt (0 = never)", lo=0.0, hi=100.0),
         P("force_factor", 0.25, float, "-", "dt <= factor * sqrt(h_min / max|a|)", lo=0.01, hi=1.0),
         P("force_bound", "gravity", str, "-",
           "max|a| of the force bound: gravity (max of the particles' acceleration and |g|) or net "

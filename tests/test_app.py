@@ -127,3 +127,25 @@ def test_low_viscosity_liquids_get_a_notice():
     assert low_viscosity_notice(make_config({"type": "tank"}, dict(WATER, plastic_viscosity=5.0))) == ""
     assert low_viscosity_notice(make_config({"type": "slump"}, TABLE1)) == ""
     assert low_viscosity_notice(make_config({"type": "slump"}, dict(TABLE1, plastic_viscosity=0.01))) == ""
+
+
+def test_at_rest_needs_the_front_still_over_the_whole_window():
+    """A front that creeps 1 mm/s and is then knocked back to where it was two seconds before is
+    not at rest: the test takes the range of every sample in the window, not its two ends."""
+    from scc_taichi import app
+
+    cfg = make_config({"type": "slump"}, TABLE1, {}, {"rest_front_speed": 2e-4, "rest_window": 2.0, "rest_min_time": 0.5})
+
+    class Ready:
+        def ready_for_rest(self, t, snap):
+            return True
+
+    row = {"max_speed": 1e-3}
+    creep = [(0.1 * k, 0.5 + 1e-3 * 0.1 * k) for k in range(51)]  # 0 .. 5 s at 1 mm/s
+    assert not app._at_rest(cfg, Ready(), None, row, creep, 5.0)
+    knocked = creep[:-1] + [(5.0, creep[30][1])]  # the last sample back at the value of t = 3 s
+    assert not app._at_rest(cfg, Ready(), None, row, knocked, 5.0)
+    still = [(0.1 * k, 0.5 + (1e-3 * 0.1 * k if k < 20 else 2e-3 + 1e-5 * (k % 3))) for k in range(51)]
+    assert app._at_rest(cfg, Ready(), None, row, still, 5.0)
+    assert not app._at_rest(cfg, Ready(), None, {"max_speed": 0.02}, still, 5.0)  # a fast particle
+    assert not app._at_rest(cfg, Ready(), None, row, still[:15], 1.4)  # no full window yet

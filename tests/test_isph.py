@@ -326,3 +326,40 @@ def test_fixed_time_step_bypasses_every_bound():
     for _ in range(400):
         assert sim.step().dt == pytest.approx(2e-3)
     assert np.isfinite(sim.snapshot()["u"]).all()
+
+
+def test_a_step_that_breaks_the_cfl_condition_is_taken_again_like_a_shorter_step(tmp_path):
+    """numerics.cfl_redo: a step that ends with max|u| dt / h above cfl_redo * cfl is undone
+    (r, u, p and the viscous predictor back to the step's start) and taken again with a shorter
+    dt; the result is the step a run would have taken with that dt from the same state, to the
+    bit. Here cfl_redo is set just above 1, so the collapse's accelerating steps trip it."""
+    from scc_taichi import checkpoint, config
+    from conftest import ROOT
+
+    sets = ["numerics.preconditioner=ssor", "numerics.cfl_redo=1.05"]
+    cfg = config.load(ROOT / "configs" / "slump_coarse.json", sets)
+    sim = _sim(cfg)
+    limit = cfg.numerics.cfl_redo * cfg.numerics.cfl
+    found = None
+    for k in range(80):
+        checkpoint.save(tmp_path, sim, {})
+        before, planned = sim.redos, sim.dt
+        info = sim.step()
+        if sim.redos == before:
+            assert info.dt == planned
+            continue
+        assert info.dt < planned
+        assert info.max_speed * info.dt / sim.h0 <= limit or sim.redos - before == 3
+        found = (info.dt, sim.snapshot())
+        break
+    assert found is not None, "no step was redone in 80 steps"
+    dt, snap = found
+    plain = _sim(config.load(ROOT / "configs" / "slump_coarse.json", sets[:1] + ["numerics.cfl_redo=0"]))
+    arrays, meta = checkpoint.load(tmp_path)
+    checkpoint.restore(plain, arrays, meta)
+    plain.dt = dt
+    plain.step()
+    assert plain.redos == 0
+    again = plain.snapshot()
+    for key in ("x", "u", "p"):
+        np.testing.assert_array_equal(again[key], snap[key])

@@ -35,6 +35,9 @@ from ..state import ParticleState
 from .cg import CG
 
 
+MAX_REDOS = 3  # a step is taken at most this many times more (each with a shorter dt)
+
+
 class SolverError(RuntimeError):
     """The run cannot go on; the message says what and where."""
 
@@ -102,6 +105,7 @@ class ISPH:
         self.du = ti.Vector.field(2, float, shape=n_f)    # scratch: velocity increments [m/s]
         self.img_c = ti.Vector.field(2, float, shape=max(1, cap))  # scratch: images' constant velocity parts
         self.p_old = ti.field(float, shape=st.n_total)  # p^n of every slot (incremental projection)
+        self.a_bak = ti.Vector.field(2, float, shape=n_f)  # a_last at the step's start (a redone step restores it)
         self.max_u = ti.field(float, shape=())
         self.max_a = ti.field(float, shape=())
         self.max_mu = ti.field(float, shape=())
@@ -115,6 +119,7 @@ class ISPH:
         self.cg_shortfalls = {"pressure": 0, "viscous": 0}
         self.cg_iterations = {"pressure": 0, "viscous": 0}  # summed over the run's steps
         self.wall_corrections = 0  # particles put back by Boundary.keep_out (should stay 0)
+        self.redos = 0  # steps taken again with a shorter dt (see step)
         self.timings = {k: 0.0 for k in ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")}
 
     # ================================================================== derived numbers
@@ -147,6 +152,7 @@ class ISPH:
         for i in range(self.state.n_fluid):
             self.state.x_old[i] = self.state.x[i]
             self.state.u_old[i] = self.state.u[i]
+            self.a_bak[i] = self.state.a_last[i]
             a = ti.Vector([gx, gy])
             if incremental:
                 a -= self.acc[i]
@@ -316,6 +322,15 @@ class ISPH:
             ti.atomic_max(self.max_mu[None], self.state.mu[i])
 
     @ti.kernel
+    def _restore(self):
+        """Back to the step's start: r^n, u^n, p^n, a^{n-1} (images and tables are rebuilt)."""
+        for i in range(self.state.n_fluid):
+            self.state.x[i] = self.state.x_old[i]
+            self.state.u[i] = self.state.u_old[i]
+            self.state.p[i] = self.p_old[i]
+            self.state.a_last[i] = self.a_bak[i]
+
+    @ti.kernel
     def _shift(self, dt: float, A: float, max_shift: float, near_surface: float, u_ref: float):
         """Fickian particle shifting: dr_i = -D grad C_i, D = A h U dt, grad C_i = sum_k V gW_ik,
         U the largest speed of the step (Xu et al. 2009: shifting also where the flow stagnates),
@@ -341,7 +356,7 @@ class ISPH:
             self.state.u[i] += self.du[i]
 
     # ================================================================== the step
-    def step(self) -> StepInfo:
+    def step(self, _redo: int = 0) -> StepInfo:
         num = self.cfg.numerics
         st = self.state
         dt = self.dt
@@ -420,6 +435,26 @@ class ISPH:
         self._correct(dt)
         # --- 4. positions -----------------------------------------------------------------------------
         self._move(dt, 1 if num.position_update == "trapezoid" else 0)
+        # A step whose end velocity breaks the CFL condition by far is taken again with a shorter
+        # dt. dt came from the last step's speeds; a particle whose pressure support changes at
+        # once (its free-surface flag flips, so p jumps by ~rho g dx) takes a kick of
+        # dt dp / (rho dx) in this step: at the creeping phase's 20 ms, 0.1-2 m/s, and with it a
+        # jump of several dx (r += dt (u^n + u^{n+1}) / 2) that leaves a void or presses the
+        # particle into a wall. The kick scales with dt, so dt sqrt(C / Courant) brings the
+        # Courant number of the retaken step down to about C.
+        courant = float(self.max_u[None]) * dt / self.h0
+        if (num.cfl_redo > 0 and num.dt_fixed == 0 and _redo < MAX_REDOS
+                and courant > num.cfl_redo * num.cfl and not self.bad[None]):
+            self._restore()
+            tr = time.perf_counter()
+            for k, v in zip(("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest"),
+                            (t1 - t0, t2 - t1, t3 - t2, t4 - t3, tr - t4)):
+                self.timings[k] += v
+            self.cg_iterations["pressure"] += ppe_it
+            self.cg_iterations["viscous"] += visc_it
+            self.redos += 1
+            self.dt = max(dt * math.sqrt(num.cfl / courant), num.dt_min)
+            return self.step(_redo + 1)
         if num.shifting == "fickian":
             self.bnd.images_velocity(0.0)
             self._shift(dt, num.shifting_coefficient, num.shifting_max * self.dx,
