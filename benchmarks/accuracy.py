@@ -9,7 +9,7 @@ process (so f32/f64 can differ), frames off, with the settings of its series cha
 - resolution: dx = 8, 5.6, 4, 2.8, 2 mm (default method);
 - at dx = 4 mm, one change each from the default: kernel (cubic, Wendland), fixed smoothing
   length, plain velocity gradient, mu_0/mu_p = 10 and 100, PPE tolerance 1e-3, 1e-4, 1e-6, f64,
-  dt_max 5, 10 and 50 ms (default 20), CFL 0.1, 0.2 (the default, again: the reference of this series in the same code), 0.3 and 0.4, and no at-rest stop (60 s: how much the spread still creeps after the default stop);
+  dt_max 5, 10 and 50 ms (default 20), CFL 0.2 (the default, again: the reference of this series in the same code), 0.3 and 0.4, and no at-rest stop (60 s: how much the spread still creeps after the default stop);
 - band, band_2.8: the default 2 mm and 2.8 mm runs again with one numerical setting perturbed (PPE
   tolerance 1e-6, dt_max 10 ms, f64): how far single runs scatter at these resolutions;
 - explicit against implicit viscosity: the explicit step's bound (0.125 rho h^2 / mu_0, about
@@ -47,7 +47,7 @@ SERIES = {
     "ppe_tol": [(f"ppe_tol {t:g}", BASE_DX, [f"numerics.ppe_tol={t}"]) for t in (1e-3, 1e-4, 1e-6)],
     "precision": [("f64", BASE_DX, ["numerics.precision=f64"])],
     "dt_max": [(f"dt_max {d:g} s", BASE_DX, [f"numerics.dt_max={d}"]) for d in (0.005, 0.01, 0.05)],
-    "cfl": [(f"CFL {c:g}", BASE_DX, [f"numerics.cfl={c}"]) for c in (0.1, 0.2, 0.3, 0.4)],
+    "cfl": [(f"CFL {c:g}", BASE_DX, [f"numerics.cfl={c}"]) for c in (0.2, 0.3, 0.4)],
     "rest": [("no rest stop, 60 s", BASE_DX, ["run.t_end=60", "run.stop_at_rest=false"])],
     "viscous": [(f"{v}, mu0/mu_p 10, t = 1 s", 5.6, [f"numerics.viscous={v}", "material.mu0_ratio=10",
                                                      "run.t_end=1.0", "run.stop_at_rest=false"])
