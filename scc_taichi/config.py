@@ -62,12 +62,12 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
           "N_min as a fraction of the full-lattice neighbour count at h_0", lo=0.2, hi=1.0),
         P("free_surface_div_r", 1.5, float, "-",
           "a particle is on the free surface when div r < this (2 inside, 2D)", lo=0.5, hi=1.95),
-        P("free_surface_hysteresis", 0.1, float, "-",
+        P("free_surface_hysteresis", 0.0, float, "-",
           "the last step's flag biases the free-surface test by this much in div r (and the scan cone "
           "by 5 deg and 10 % of its radius): no flicker of particles near the limit (0 = none)",
           lo=0.0, hi=0.5),
         P("cfl", 0.2, float, "-", "CFL number C in dt = C h_min / max|u|", lo=0.01, hi=1.0, lo_open=True),
-        P("cfl_redo", 2.5, float, "-",
+        P("cfl_redo", 0.0, float, "-",
           "a step that ends with max|u| dt / h_min above cfl_redo * cfl is taken again with a shorter "
           "dt (0 = never)", lo=0.0, hi=100.0),
         P("force_factor", 0.25, float, "-", "dt <= factor * sqrt(h_min / max|a|)", lo=0.01, hi=1.0),
@@ -94,7 +94,7 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("wall_velocity", "paper", str, "-",
           "mirror velocity: paper ((u_wall.n) n: zero on fixed walls), no_slip (2 u_wall - u_f) or "
           "free_slip (u_f reflected)", choices=("paper", "no_slip", "free_slip")),
-        P("wall_min_distance", 0.25, float, "dx",
+        P("wall_min_distance", 0.0, float, "dx",
           "a fluid particle closer than this to a wall or bar is moved out to it (0 = only particles "
           "that cross a wall are put back)", lo=0.0, hi=0.5),
         P("projection", "incremental", str, "-",
