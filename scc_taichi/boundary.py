@@ -143,8 +143,8 @@ class Boundary:
         self.set_time(0.0)
 
     def set_time(self, t: float):
-        """Wall endpoints, velocities and flags at time t (one kernel: four from_numpy calls cost
-        ~1 ms a step on a slow CPU)."""
+        """Wall endpoints, velocities and flags at time t (one kernel: the four from_numpy calls
+        it replaces cost ~1 ms per call, two calls a step, on session 7's VM)."""
         self._set_time(t)
 
     @ti.kernel
