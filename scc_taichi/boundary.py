@@ -153,7 +153,7 @@ class Boundary:
             on = 1 if k < self.n_walls else 0
             t0, t1 = self.w_t0[k], self.w_t1[k]
             moved = ti.min(ti.max(t - t0, 0.0), t1 - t0)
-            v = ti.cast(self.w_v0[k], ti.f64)
+            v = self.w_v0[k]
             self.wa[k] = ti.cast(self.w_a0[k] + v * moved, float)
             self.wb[k] = ti.cast(self.w_b0[k] + v * moved, float)
             self.wv[k] = ti.Vector([0.0, 0.0])

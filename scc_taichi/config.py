@@ -63,8 +63,8 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("free_surface_div_r", 1.5, float, "-",
           "a particle is on the free surface when div r < this (2 inside, 2D)", lo=0.5, hi=1.95),
         P("free_surface_hysteresis", 0.0, float, "-",
-          "the last step's flag biases the free-surface test by this much in div r (and the scan cone "
-          "by 5 deg and 10 % of its radius): no flicker of particles near the limit (0 = none; 0.1 blew up "
+          "the last step's flag biases the free-surface test by this much in div r (a surface particle "
+          "stays one without the scan cone; an interior one needs a cone 5 deg and 10 % wider): no flicker of particles near the limit (0 = none; 0.1 blew up "
           "the 6 mm slump at 7 s, README Speed)",
           lo=0.0, hi=0.5),
         P("cfl", 0.2, float, "-", "CFL number C in dt = C h_min / max|u|", lo=0.01, hi=1.0, lo_open=True),

@@ -188,11 +188,10 @@ class NeighbourSearch:
         free-surface flag (div r < threshold and an empty scan cone), and the correction L = (M^T)^-1 that makes gradients exact for linear
         fields (Bonet & Lok 1999); L = I where M is near singular.
 
-        Hysteresis (margin > 0): the flag of the last step (``fs``) biases both tests, so that a
+        Hysteresis (margin > 0): the flag of the last step (``fs``) biases the tests, so that a
         particle near either limit does not flip every few steps: a surface particle stays one while
-        div r < threshold + margin and the narrower cone (half-angle 40 deg, 0.9 of the scan radius)
-        is empty; an interior particle becomes one only where div r < threshold - margin and the
-        wider cone (50 deg, 1.1 of the radius) is empty. A flip sets p from ~rho g dx to 0 (or
+        div r < threshold + margin (no scan cone); an interior particle becomes one only where
+        div r < threshold - margin and the wider cone (50 deg, 1.1 of the radius) is empty. A flip sets p from ~rho g dx to 0 (or
         back) on one particle, and the projection turns that jump into a velocity kick of
         dt dp / (rho dx): at the creeping phase's dt = 20 ms, 0.1-0.6 m/s, which then cuts the
         CFL step for everyone. margin = 0: the plain tests."""
@@ -208,12 +207,12 @@ class NeighbourSearch:
             lim = threshold
             if margin > 0.0:
                 if was:
-                    cos_c, rad, lim = 0.7660, 0.9 * self.scan_radius, threshold + margin
+                    lim = threshold + margin
                 else:
                     cos_c, rad, lim = 0.6428, 1.1 * self.scan_radius, threshold - margin
             surface = 0
             if margin > 0.0 and was and d < lim:
-                surface = 1
+                surface = 1  # a surface particle stays one: no scan cone
             elif d < lim:
                 # scan test (after Marrone et al. 2010): a true surface particle has no neighbour
                 # in the 45-degree cone along its outward normal -grad C within 2 h_0; a particle

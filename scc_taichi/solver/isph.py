@@ -36,6 +36,7 @@ from .cg import CG
 
 
 MAX_REDOS = 3  # a step is taken at most this many times more (each with a shorter dt)
+STAGES = ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")  # timed parts of a step, in order
 
 
 class SolverError(RuntimeError):
@@ -120,7 +121,7 @@ class ISPH:
         self.cg_iterations = {"pressure": 0, "viscous": 0}  # summed over the run's steps
         self.wall_corrections = 0  # particles put back by Boundary.keep_out (should stay 0)
         self.redos = 0  # steps taken again with a shorter dt (see step)
-        self.timings = {k: 0.0 for k in ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")}
+        self.timings = {k: 0.0 for k in STAGES}
 
     # ================================================================== derived numbers
     def initial_dt(self) -> float:
@@ -446,12 +447,7 @@ class ISPH:
         if (num.cfl_redo > 0 and num.dt_fixed == 0 and _redo < MAX_REDOS
                 and courant > num.cfl_redo * num.cfl and not self.bad[None]):
             self._restore()
-            tr = time.perf_counter()
-            for k, v in zip(("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest"),
-                            (t1 - t0, t2 - t1, t3 - t2, t4 - t3, tr - t4)):
-                self.timings[k] += v
-            self.cg_iterations["pressure"] += ppe_it
-            self.cg_iterations["viscous"] += visc_it
+            self._account((t0, t1, t2, t3, t4, time.perf_counter()), ppe_it, visc_it)  # the work was done
             self.redos += 1
             self.dt = max(dt * math.sqrt(num.cfl / courant), num.dt_min)
             return self.step(_redo + 1)
@@ -475,15 +471,20 @@ class ISPH:
             raise SolverError(f"time step collapsed to {self.dt:.3e} s (< numerics.dt_min = {num.dt_min:g} s) "
                               f"at t = {self.t:.4f} s; max speed {max_u:.3g} m/s")
         t5 = time.perf_counter()
-        tm = {"neighbours": t1 - t0, "viscous": t2 - t1, "ppe_assembly": t3 - t2, "ppe_solve": t4 - t3,
-              "rest": t5 - t4}
+        tm = self._account((t0, t1, t2, t3, t4, t5), ppe_it, visc_it)
+        self.last = StepInfo(self.t, dt, self.step_count, ppe_it, ppe_res, visc_it, visc_res, max_u,
+                             int(st.n_img[None]), int(nfs), tm)
+        return self.last
+
+    def _account(self, marks, ppe_it: int, visc_it: int) -> dict:
+        """Add one pass of the step (its six time marks, its CG iterations) to the run's totals;
+        returns the pass's seconds per stage."""
+        tm = {k: b - a for k, a, b in zip(STAGES, marks, marks[1:])}
         for k, v in tm.items():
             self.timings[k] += v
         self.cg_iterations["pressure"] += ppe_it
         self.cg_iterations["viscous"] += visc_it
-        self.last = StepInfo(self.t, dt, self.step_count, ppe_it, ppe_res, visc_it, visc_res, max_u,
-                             int(st.n_img[None]), int(nfs), tm)
-        return self.last
+        return tm
 
     def _check_cg(self, what: str, it: int, res: float, tol: float, max_iter: int):
         """A CG that stops short of its tolerance but within 100x of it (the f32 floor) is counted
