@@ -92,6 +92,8 @@ def run_figures(run_dir, summary: dict | None = None) -> dict:
     return {"status": s["status"], "t_rest_s": s["time_s"], "wall_s": s["wall_time_s"], "steps": s["steps"],
             "particles": s["particles"], "mean_dt_ms": 1e3 * s["mean_dt_s"],
             "wall_s_per_sim_s": s["wall_s_per_simulated_s"], "wall_s_per_sim_s_first_3s": w3,
+            "steps_first_3s": int(first3[-1]["step"]) if first3 else None,
+            "steps_by_dt_bound": s.get("steps_by_dt_bound"),
             "us_per_particle_step": 1e6 * s["wall_time_s"] / n,
             "solver_us_per_particle_step": s["us_per_particle_step"],
             "ppe_it_per_step": s["cg_iterations_per_step"]["pressure"],
@@ -115,6 +117,7 @@ def step_cost(dx_mm: float, window: float) -> dict:
     k0 = sim.step_count
     base = dict(sim.timings)
     it0 = dict(sim.cg_iterations)
+    b0 = dict(sim.dt_bounds)
     while sim.t < window:
         sim.step()
     wall = time.perf_counter() - t0
@@ -126,7 +129,8 @@ def step_cost(dx_mm: float, window: float) -> dict:
     return {"dx_mm": dx_mm, "particles": n, "steps": steps, "ms_per_step": 1e3 * wall / steps,
             "us_per_particle_step": 1e6 * wall / (steps * n), "ppe_it_per_step": ppe, "visc_it_per_step": visc,
             "us_per_particle_iteration": 1e6 * (timings["ppe_solve"] + timings["viscous"]) / (steps * n * (ppe + visc)),
-            **_stage_ms(timings, steps)}
+            **_stage_ms(timings, steps),
+            "steps_by_dt_bound": {k: v - b0[k] for k, v in sim.dt_bounds.items() if v > b0[k]}}
 
 
 def main(argv=None):
@@ -159,6 +163,8 @@ def main(argv=None):
     cols = ["dx_mm", "particles", "steps", "ms_per_step", "us_per_particle_step", "ppe_it_per_step",
             "visc_it_per_step", "us_per_particle_iteration", *[f"{k}_ms" for k in STAGES]]
     print(table(out["step_cost"], cols))
+    for r in out["step_cost"]:
+        print(f"dx {r['dx_mm']} mm, steps by the bound that set their dt: {r['steps_by_dt_bound']}")
     us = [r["us_per_particle_step"] for r in out["step_cost"]]
     out["step_cost_spread"] = max(us) / min(us) - 1.0
     print(f"us/particle-step: largest / smallest - 1 = {out['step_cost_spread']:.1%}")
@@ -171,6 +177,7 @@ def main(argv=None):
         print(table([out["full"]], ["status", "t_rest_s", "wall_s", "steps", "mean_dt_ms", "wall_s_per_sim_s",
                                     "wall_s_per_sim_s_first_3s", "us_per_particle_step", "ppe_it_per_step",
                                     "visc_it_per_step", *[f"{k}_ms" for k in STAGES], "final_spread_m"]))
+        print("steps by the bound that set their dt:", out["full"]["steps_by_dt_bound"])
     print(f"written: {write('speed', out)}")
 
 

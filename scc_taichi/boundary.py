@@ -117,30 +117,38 @@ class Boundary:
         for k, w in enumerate(self.walls):
             sched[0, k], sched[1, k], sched[2, k] = w.a, w.b, w.velocity
             sched[3, k] = w.t_start, min(w.t_stop, 1e300)
-        self.w_a0.from_numpy(sched[0])
-        self.w_b0.from_numpy(sched[1])
-        self.w_v0.from_numpy(sched[2])
-        self.w_t0.from_numpy(sched[3, :, 0].copy())
-        self.w_t1.from_numpy(sched[3, :, 1].copy())
-        self.wrule.from_numpy(np.array([RULES[w.rule or default_rule] for w in self.walls] + [0] * (self.nw - len(self.walls)), np.int32))
         self.circles = list(circles)
         self.nc = max(1, len(self.circles))
         self.cc = ti.Vector.field(2, float, shape=self.nc)
         self.ca = ti.field(float, shape=self.nc)
         self.crule = ti.field(ti.i32, shape=self.nc)
-        cc = np.zeros((self.nc, 2), np_real())
-        ca = np.zeros(self.nc, np_real())
+        wr = np.array([RULES[w.rule or default_rule] for w in self.walls] + [0] * (self.nw - len(self.walls)), np.int32)
+        cg = np.zeros((self.nc, 3))  # centre, radius
         cr = np.zeros(self.nc, np.int32)
         for k, c in enumerate(self.circles):
-            cc[k], ca[k], cr[k] = c.centre, c.radius, RULES[c.rule or default_rule]
-        self.cc.from_numpy(cc)
-        self.ca.from_numpy(ca)
-        self.crule.from_numpy(cr)
+            cg[k, :2], cg[k, 2], cr[k] = c.centre, c.radius, RULES[c.rule or default_rule]
+        self._load(sched, wr, cg, cr)
         self.n_circles = len(self.circles)
         self.near = ti.field(ti.i32, shape=(state.n_fluid, MAX_NEAR_WALLS))
         self.n_near_over = ti.field(ti.i32, shape=())
         self.n_clamped = ti.field(ti.i32, shape=())  # particles keep_out moved out to d_min (summed)
         self.set_time(0.0)
+
+    @ti.kernel
+    def _load(self, sched: ti.types.ndarray(), wrule: ti.types.ndarray(), circ: ti.types.ndarray(),
+              crule: ti.types.ndarray()):
+        """The walls' f64 schedules and rules, the bars (one kernel, not a from_numpy per field)."""
+        for k in range(self.nw):
+            self.w_a0[k] = ti.Vector([sched[0, k, 0], sched[0, k, 1]])
+            self.w_b0[k] = ti.Vector([sched[1, k, 0], sched[1, k, 1]])
+            self.w_v0[k] = ti.Vector([sched[2, k, 0], sched[2, k, 1]])
+            self.w_t0[k] = sched[3, k, 0]
+            self.w_t1[k] = sched[3, k, 1]
+            self.wrule[k] = wrule[k]
+        for k in range(self.nc):
+            self.cc[k] = ti.Vector([ti.cast(circ[k, 0], float), ti.cast(circ[k, 1], float)])
+            self.ca[k] = ti.cast(circ[k, 2], float)
+            self.crule[k] = crule[k]
 
     def set_time(self, t: float):
         """Wall endpoints, velocities and flags at time t (one kernel: the four from_numpy calls

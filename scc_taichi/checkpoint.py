@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 
 from . import io
-from .state import np_real
 
 NPZ, META = "checkpoint.npz", "checkpoint.json"
 VERSION = 1
@@ -24,14 +23,16 @@ VERSION = 1
 def save(run_dir: Path, sim, loop_state: dict) -> None:
     st = sim.state
     nf = st.n_fluid
-    arrays = {k: getattr(st, k).to_numpy()[:nf] for k in ("x", "u", "p", "pid", "a_last", "fs")}
+    s = st.export()
+    arrays = {k: s[k] for k in ("x", "u", "p", "pid", "a_last", "fs")}
     buf = _io.BytesIO()
     np.savez(buf, **arrays)
     io.atomic_write_bytes(Path(run_dir) / NPZ, buf.getvalue())
     meta = {"version": VERSION, "t": sim.t, "step": sim.step_count, "dt": sim.dt, "particles": nf,
             "timings": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
             "cg_iterations": dict(sim.cg_iterations),
-            "wall_corrections": sim.wall_corrections, "redos": sim.redos,
+            "wall_corrections": sim.wall_corrections, "redos": sim.redos, "dt_bounds": dict(sim.dt_bounds),
+            "dt_bound": sim.dt_bound,
             "ppe_ssor_estimate": sim.ppe_ssor_estimate,
             "loop": loop_state}
     io.write_json(Path(run_dir) / META, meta)
@@ -66,19 +67,14 @@ def restore(sim, arrays: dict, meta: dict) -> None:
     if meta["particles"] != st.n_fluid or len(arrays["x"]) != st.n_fluid:
         raise CheckpointError(f"--resume: the checkpoint holds {meta['particles']} particles but the run's "
                               f"config builds {st.n_fluid}")
-    st.load(arrays["x"], arrays["u"], arrays["p"])
-    pid = st.pid.to_numpy()
-    pid[: st.n_fluid] = arrays["pid"]
-    st.pid.from_numpy(pid)
-    if "a_last" in arrays:
-        st.a_last.from_numpy(arrays["a_last"].astype(np_real()))
-    if "fs" in arrays:
-        st.fs.from_numpy(arrays["fs"].astype(np.int32))
+    st.load(arrays["x"], arrays["u"], arrays["p"], arrays["pid"], arrays.get("a_last"), arrays.get("fs"))
     sim.t, sim.step_count, sim.dt = float(meta["t"]), int(meta["step"]), float(meta["dt"])
     sim.timings.update(meta["timings"])
     sim.cg_shortfalls.update(meta["cg_shortfalls"])
     sim.cg_iterations.update(meta.get("cg_iterations", {}))
     sim.wall_corrections = int(meta["wall_corrections"])
     sim.redos = int(meta.get("redos", 0))
+    sim.dt_bounds.update(meta.get("dt_bounds", {}))
+    sim.dt_bound = meta.get("dt_bound", sim.dt_bound)
     sim.ppe_ssor_estimate = meta.get("ppe_ssor_estimate", 0)
     sim.bnd.set_time(sim.t)

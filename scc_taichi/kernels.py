@@ -91,10 +91,17 @@ class KernelTable:
         self.dw_tab = ti.field(float, shape=(N_LEVELS, n_bins + 2))
         self.h_tab = ti.field(float, shape=N_LEVELS)
         np_real = np.float64 if ti.lang.impl.get_runtime().default_fp == ti.f64 else np.float32
-        self.w_tab.from_numpy(self.w_np_table.astype(np_real))
-        self.dw_tab.from_numpy(self.dw_np_table.astype(np_real))
-        self.h_tab.from_numpy(self.h.astype(np_real))
+        self._load(self.w_np_table.astype(np_real), self.dw_np_table.astype(np_real), self.h.astype(np_real))
         self.inv_dq = 1.0 / self.dq
+
+    @ti.kernel
+    def _load(self, w: ti.types.ndarray(), dw: ti.types.ndarray(), h: ti.types.ndarray()):
+        """The three tables in one kernel (a from_numpy per field compiles one kernel each)."""
+        for lv, b in self.w_tab:
+            self.w_tab[lv, b] = w[lv, b]
+            self.dw_tab[lv, b] = dw[lv, b]
+        for lv in self.h_tab:
+            self.h_tab[lv] = h[lv]
 
     @ti.func
     def radius(self, level):

@@ -57,6 +57,39 @@ class Layout:
         return np.column_stack([(x[:, 0] - x0) / (x1 - x0), (x[:, 1] - y0) / (y1 - y0)])
 
 
+def _upload(pos, col, x, rgb):
+    """Positions and colours into the GGUI fields: one kernel (two from_numpy calls compile a
+    kernel each, ~0.17 s with a cold offline cache)."""
+    _kernels()[0](pos, col, x, rgb)
+
+
+def _upload_points(pts_field, pts):
+    _kernels()[1](pts_field, pts)
+
+
+_KERNELS = []
+
+
+def _kernels():
+    """The upload kernels, defined on first use (taichi is imported only where GGUI runs)."""
+    if not _KERNELS:
+        import taichi as ti
+
+        @ti.kernel
+        def upload(pos: ti.template(), col: ti.template(), x: ti.types.ndarray(), rgb: ti.types.ndarray()):
+            for i in range(x.shape[0]):
+                pos[i] = ti.Vector([x[i, 0], x[i, 1]])
+                col[i] = ti.Vector([rgb[i, 0], rgb[i, 1], rgb[i, 2]])
+
+        @ti.kernel
+        def upload_points(f: ti.template(), pts: ti.types.ndarray()):
+            for i in range(pts.shape[0]):
+                f[i] = ti.Vector([pts[i, 0], pts[i, 1]])
+
+        _KERNELS.extend([upload, upload_points])
+    return _KERNELS
+
+
 class Renderer:
     """Draws frames; ``backend`` is 'ggui' or 'matplotlib'. ``notice`` says why a fallback happened."""
 
@@ -95,15 +128,17 @@ class Renderer:
 
     def _draw_ggui(self, x, rgb, walls):
         L = self.layout
-        self._pos.from_numpy(L.normalised(x).astype(np.float32))
-        self._col.from_numpy(rgb.astype(np.float32))
+        if len(x) != self.n:
+            raise ValueError(f"renderer: {len(x)} particles for a renderer of {self.n}")
+        _upload(self._pos, self._col, np.ascontiguousarray(L.normalised(x), np.float32),
+                np.ascontiguousarray(rgb, np.float32))
         self._canvas.set_background_color((1.0, 1.0, 1.0))
         # GGUI circle radii are fractions of the canvas height; 0.8 dx closes the gaps of a lattice
         r = max(1.6 * self.radius_m * L.scale, 1.0) / L.plot_h
         self._canvas.circles(self._pos, radius=r, per_vertex_color=self._col)
         if walls and self._wall_v is not None and len(walls) == self.n_walls:
             pts = L.normalised(np.array([p for seg in walls for p in seg], dtype=np.float64))
-            self._wall_v.from_numpy(pts.astype(np.float32))
+            _upload_points(self._wall_v, np.ascontiguousarray(pts, np.float32))
             self._canvas.lines(self._wall_v, width=3.0 / L.plot_h, color=(0.1, 0.1, 0.1))
         img = self._window.get_image_buffer_as_numpy()  # (w, h, 4) floats, origin bottom-left
         img = np.clip(np.flip(np.transpose(img[:, :, :3], (1, 0, 2)), axis=0) * 255, 0, 255).astype(np.uint8)

@@ -51,35 +51,82 @@ class ParticleState:
         self.n_img = ti.field(ti.i32, shape=())
         self.n_mirror = ti.field(ti.i32, shape=())
         self.overflow = ti.field(ti.i32, shape=())           # images that did not fit
+        # scratch of permute_fluid
+        self._px = ti.Vector.field(2, float, shape=nf)
+        self._pu = ti.Vector.field(2, float, shape=nf)
+        self._pa = ti.Vector.field(2, float, shape=nf)
+        self._pp = ti.field(float, shape=nf)
+        self._pi = ti.field(ti.i32, shape=nf)
+        self._pf = ti.field(ti.i32, shape=nf)
 
-    @ti.kernel
-    def _init_fluid(self):
-        for i in range(self.n_fluid):
-            self.src[i] = i
-            self.A[i] = ti.Matrix.identity(float, 2)
-            self.beta[i] = ti.Vector([0.0, 0.0])
-            self.cp[i] = 0.0
-            self.gn[i] = ti.Vector([0.0, 0.0])
-            self.vol[i] = 1.0
-            self.pid[i] = i
-
-    def load(self, x: np.ndarray, u: np.ndarray | None = None, p: np.ndarray | None = None):
+    def load(self, x: np.ndarray, u: np.ndarray | None = None, p: np.ndarray | None = None,
+             pid: np.ndarray | None = None, a_last: np.ndarray | None = None, fs: np.ndarray | None = None):
+        """Fluid positions, and what else is given (velocities, pressures, a^{n-1} and free-surface
+        flags zero where not; ids 0..n-1); the image slots cleared. One kernel: a ``from_numpy``
+        per field would compile a kernel of its own for each (~0.17 s each, cold offline cache)."""
         nf = self.n_fluid
         r = np_real()
-        pad = np.zeros((self.n_total, 2), dtype=r)
-        pad[:nf] = x
-        self.x.from_numpy(pad)
-        pad = np.zeros((self.n_total, 2), dtype=r)
-        if u is not None:
-            pad[:nf] = u
-        self.u.from_numpy(pad)
-        pp = np.zeros(self.n_total, dtype=r)
-        if p is not None:
-            pp[:nf] = p
-        self.p.from_numpy(pp)
-        self.a_last.fill(0.0)
-        self.fs.fill(0)
-        self._init_fluid()
+
+        def arr(v, shape, dtype, default=0):
+            out = np.full(shape, default, dtype=dtype)
+            if v is not None:
+                out[:] = v
+            return out
+
+        self._load(arr(x, (nf, 2), r), arr(u, (nf, 2), r), arr(p, nf, r),
+                   np.arange(nf, dtype=np.int32) if pid is None else arr(pid, nf, np.int32),
+                   arr(a_last, (nf, 2), r), arr(fs, nf, np.int32))
+
+    @ti.kernel
+    def _load(self, x: ti.types.ndarray(), u: ti.types.ndarray(), p: ti.types.ndarray(),
+              pid: ti.types.ndarray(), a_last: ti.types.ndarray(), fs: ti.types.ndarray()):
+        for i in range(self.n_total):
+            xi = ti.Vector([0.0, 0.0])
+            ui = ti.Vector([0.0, 0.0])
+            pi = 0.0
+            if i < self.n_fluid:
+                xi = ti.Vector([x[i, 0], x[i, 1]])
+                ui = ti.Vector([u[i, 0], u[i, 1]])
+                pi = p[i]
+                self.pid[i] = pid[i]
+                self.a_last[i] = ti.Vector([a_last[i, 0], a_last[i, 1]])
+                self.fs[i] = fs[i]
+                self.src[i] = i
+                self.A[i] = ti.Matrix.identity(float, 2)
+                self.beta[i] = ti.Vector([0.0, 0.0])
+                self.cp[i] = 0.0
+                self.gn[i] = ti.Vector([0.0, 0.0])
+                self.vol[i] = 1.0
+            self.x[i] = xi
+            self.u[i] = ui
+            self.p[i] = pi
+
+    def export(self) -> dict:
+        """The fluid particles' state as NumPy arrays (one kernel, not a to_numpy per field):
+        x, u, p, pid, a_last, fs (what a checkpoint keeps) and gammadot, mu, lev."""
+        nf = self.n_fluid
+        r = np_real()
+        out = {"x": np.empty((nf, 2), r), "u": np.empty((nf, 2), r), "p": np.empty(nf, r),
+               "pid": np.empty(nf, np.int32), "a_last": np.empty((nf, 2), r), "fs": np.empty(nf, np.int32),
+               "gammadot": np.empty(nf, r), "mu": np.empty(nf, r), "lev": np.empty(nf, np.int32)}
+        self._export(*out.values())
+        return out
+
+    @ti.kernel
+    def _export(self, x: ti.types.ndarray(), u: ti.types.ndarray(), p: ti.types.ndarray(),
+                pid: ti.types.ndarray(), a_last: ti.types.ndarray(), fs: ti.types.ndarray(),
+                gd: ti.types.ndarray(), mu: ti.types.ndarray(), lev: ti.types.ndarray()):
+        for i in range(self.n_fluid):
+            for c in ti.static(range(2)):
+                x[i, c] = self.x[i][c]
+                u[i, c] = self.u[i][c]
+                a_last[i, c] = self.a_last[i][c]
+            p[i] = self.p[i]
+            pid[i] = self.pid[i]
+            fs[i] = self.fs[i]
+            gd[i] = self.gammadot[i]
+            mu[i] = self.mu[i]
+            lev[i] = self.lev[i]
 
     # ------------------------------------------------------------------ views for output
     def fluid(self, name: str) -> np.ndarray:
@@ -89,10 +136,25 @@ class ParticleState:
         return getattr(self, name).to_numpy()[self.n_fluid: self.n_fluid + self.n_img[None]]
 
     def permute_fluid(self, order: np.ndarray):
-        """Reorder the fluid slots (cell sort for memory locality); persistent fields only."""
-        nf = self.n_fluid
-        for name in ("x", "u", "p", "pid", "a_last", "fs"):
-            f = getattr(self, name)
-            a = f.to_numpy()
-            a[:nf] = a[:nf][order]
-            f.from_numpy(a)
+        """Reorder the fluid slots (cell sort for memory locality): slot i takes what was in slot
+        order[i]; persistent fields only. On the device: 12 ``to_numpy`` / ``from_numpy`` calls
+        cost ~3 ms (Intel VM) and compiled six kernels of their own."""
+        self._permute(np.ascontiguousarray(order, dtype=np.int32))
+
+    @ti.kernel
+    def _permute(self, order: ti.types.ndarray()):
+        for i in range(self.n_fluid):
+            k = order[i]
+            self._px[i] = self.x[k]
+            self._pu[i] = self.u[k]
+            self._pa[i] = self.a_last[k]
+            self._pp[i] = self.p[k]
+            self._pi[i] = self.pid[k]
+            self._pf[i] = self.fs[k]
+        for i in range(self.n_fluid):
+            self.x[i] = self._px[i]
+            self.u[i] = self._pu[i]
+            self.a_last[i] = self._pa[i]
+            self.p[i] = self._pp[i]
+            self.pid[i] = self._pi[i]
+            self.fs[i] = self._pf[i]

@@ -51,6 +51,10 @@ def test_coarse_slump_end_to_end(tmp_path):
     assert spread[late].max() - spread[late].min() < 0.5 * dx   # and no jump inside the window
     # the summary's numbers
     assert s["particles"] > 600 and s["steps"] > 100
+    # every step is counted once by the bound that set its dt; the collapse is CFL- or force-bound
+    bounds = s["steps_by_dt_bound"]
+    assert sum(bounds.values()) == s["steps"] and bounds["initial"] == 1
+    assert bounds.get("cfl", 0) + bounds.get("force", 0) > 0.2 * s["steps"]
     assert abs(s["analytic_spread_2d_m"] - 1.236) < 0.002
     assert s["final_spread_m"] == pytest.approx(spread[-1], rel=1e-5)
     assert s["T500_s"] is not None and 0.1 < s["T500_s"] < 3.0

@@ -268,10 +268,18 @@ def test_a_moving_wall_limits_dt_only_while_it_touches_the_fluid():
     touching = sim.bnd.walls_in_contact()
     assert any(touching[:2])  # the two cone walls still mirror concrete at 0.15 s
     cfl_wall = cfg.numerics.cfl * sim.h0 / lift
-    assert sim.next_dt(1.0, 0.0, 0.0, 0.0) <= cfl_wall * (1 + 1e-9)
+    assert sim.next_dt(1.0, 0.0, 0.0, 0.0) == pytest.approx(cfl_wall) and sim.dt_bound == "cfl_wall"
+    # the bound that set dt is named: the particles' CFL condition, the force condition, growth
+    assert sim.next_dt(1.0, 2 * lift, 0.0, 0.0) == pytest.approx(cfl_wall / 2) and sim.dt_bound == "cfl"
+    a = 1e4
+    assert sim.next_dt(1.0, 0.0, a, 0.0) == pytest.approx(cfg.numerics.force_factor * math.sqrt(sim.h0 / a))
+    assert sim.dt_bound == "force"
+    assert sim.next_dt(1e-5, 0.0, 0.0, 0.0) == pytest.approx(1e-5 * cfg.numerics.dt_growth)
+    assert sim.dt_bound == "growth"
     sim.bnd.walls_in_contact = lambda: [False] * len(sim.scene.walls)
     dt_clear = sim.next_dt(1.0, 0.0, 0.0, 0.0)
     assert dt_clear == pytest.approx(min(cfg.numerics.dt_max, 0.5 * sim.R / lift))
+    assert sim.dt_bound == ("wall_clear" if 0.5 * sim.R / lift < cfg.numerics.dt_max else "dt_max")
     assert dt_clear > 1.3 * cfl_wall
 
 
@@ -348,7 +356,7 @@ def test_a_step_that_breaks_the_cfl_condition_is_taken_again_like_a_shorter_step
         if sim.redos == before:
             assert info.dt == planned
             continue
-        assert info.dt < planned
+        assert info.dt < planned and info.dt_bound == "redo"
         assert info.max_speed * info.dt / sim.h0 <= limit or sim.redos - before == 3
         found = (info.dt, sim.snapshot())
         break

@@ -36,6 +36,8 @@ from .cg import CG
 
 
 MAX_REDOS = 3  # a step is taken at most this many times more (each with a shorter dt)
+# what set a step's dt (next_dt; 'initial': the first step's, 'redo': a step taken again)
+DT_BOUNDS = ("dt_max", "growth", "wall_clear", "cfl", "cfl_wall", "force", "viscous", "fixed", "initial", "redo")
 STAGES = ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")  # timed parts of a step, in order
 
 
@@ -56,6 +58,7 @@ class StepInfo:
     n_images: int
     n_free: int
     timings: dict
+    dt_bound: str = ""  # what set this step's dt (see DT_BOUNDS)
 
 
 @ti.data_oriented
@@ -121,6 +124,8 @@ class ISPH:
         self.cg_iterations = {"pressure": 0, "viscous": 0}  # summed over the run's steps
         self.wall_corrections = 0  # particles put back by Boundary.keep_out (should stay 0)
         self.redos = 0  # steps taken again with a shorter dt (see step)
+        self.dt_bounds = dict.fromkeys(DT_BOUNDS, 0)  # steps taken, by the bound that set their dt
+        self.dt_bound = "fixed" if num.dt_fixed > 0 else "initial"  # ... of the next step
         self.timings = {k: 0.0 for k in STAGES}
 
     # ================================================================== derived numbers
@@ -361,6 +366,7 @@ class ISPH:
         num = self.cfg.numerics
         st = self.state
         dt = self.dt
+        bound = self.dt_bound
         t0 = time.perf_counter()
         # --- 0. images, neighbours, smoothing lengths, free surface at r^n -------------------------
         if self.step_count % num.sort_every == 0:
@@ -450,6 +456,7 @@ class ISPH:
             self._account((t0, t1, t2, t3, t4, time.perf_counter()), ppe_it, visc_it)  # the work was done
             self.redos += 1
             self.dt = max(dt * math.sqrt(num.cfl / courant), num.dt_min)
+            self.dt_bound = "redo"
             return self.step(_redo + 1)
         if num.shifting == "fickian":
             self.bnd.images_velocity(0.0)
@@ -465,6 +472,7 @@ class ISPH:
                               f"t = {self.t + dt:.4f} s (the step diverged){self._where_bad()}")
         self.t += dt
         self.step_count += 1
+        self.dt_bounds[bound] += 1
         max_u = float(self.max_u[None])
         self.dt = self.next_dt(dt, max_u, float(self.max_a[None]), float(self.max_mu[None]))
         if self.dt < num.dt_min:
@@ -473,7 +481,7 @@ class ISPH:
         t5 = time.perf_counter()
         tm = self._account((t0, t1, t2, t3, t4, t5), ppe_it, visc_it)
         self.last = StepInfo(self.t, dt, self.step_count, ppe_it, ppe_res, visc_it, visc_res, max_u,
-                             int(st.n_img[None]), int(nfs), tm)
+                             int(st.n_img[None]), int(nfs), tm, bound)
         return self.last
 
     def _account(self, marks, ppe_it: int, visc_it: int) -> dict:
@@ -498,29 +506,32 @@ class ISPH:
                           f"after {it} iterations (tolerance {tol:g})")
 
     def next_dt(self, dt: float, max_u: float, max_a: float, max_mu: float) -> float:
+        """The next step's dt: the least of the bounds below; which one it was goes to ``dt_bound``."""
         num = self.cfg.numerics
         if num.dt_fixed > 0:
+            self.dt_bound = "fixed"
             return num.dt_fixed
         h = self.h0
         # a moving wall limits the step through the CFL condition while it touches the fluid (has
         # images); a wall clear of it (a lifted cone) only may not move more than R/2 in a step
-        cand = [num.dt_max, dt * num.dt_growth]
+        cand = {"dt_max": num.dt_max, "growth": dt * num.dt_growth}
         wall_u = 0.0
         for w, touching in zip(self.scene.walls, self.bnd.walls_in_contact()):
             speed = float(np.linalg.norm(w.velocity_at(self.t)))
             if touching:
                 wall_u = max(wall_u, speed)
             elif speed > 0:
-                cand.append(0.5 * self.R / speed)
+                cand["wall_clear"] = min(cand.get("wall_clear", math.inf), 0.5 * self.R / speed)
         u = max(max_u, wall_u)
         if u > 0:
-            cand.append(num.cfl * h / u)
+            cand["cfl" if max_u >= wall_u else "cfl_wall"] = num.cfl * h / u
         a = max_a if num.force_bound == "net" else max(max_a, float(np.linalg.norm(self.g)))
         if a > 0:
-            cand.append(num.force_factor * math.sqrt(h / a))
+            cand["force"] = num.force_factor * math.sqrt(h / a)
         if num.viscous == "explicit" and max_mu > 0:
-            cand.append(self.viscous_bound(max_mu))
-        return min(cand)
+            cand["viscous"] = self.viscous_bound(max_mu)
+        self.dt_bound = min(cand, key=cand.get)  # the first of equals: dt_max, then growth, ...
+        return cand[self.dt_bound]
 
     def _where_bad(self) -> str:
         """Where the first particle with a non-finite velocity, or outside the domain, started its step."""
@@ -553,8 +564,5 @@ class ISPH:
 
     # ================================================================== snapshots
     def snapshot(self) -> dict:
-        st = self.state
-        nf = st.n_fluid
-        return {"x": st.x.to_numpy()[:nf], "u": st.u.to_numpy()[:nf], "p": st.p.to_numpy()[:nf],
-                "gammadot": st.gammadot.to_numpy(), "mu": st.mu.to_numpy()[:nf], "fs": st.fs.to_numpy(),
-                "lev": st.lev.to_numpy()[:nf], "pid": st.pid.to_numpy()}
+        s = self.state.export()
+        return {k: s[k] for k in ("x", "u", "p", "gammadot", "mu", "fs", "lev", "pid")}
