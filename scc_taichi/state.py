@@ -51,13 +51,10 @@ class ParticleState:
         self.n_img = ti.field(ti.i32, shape=())
         self.n_mirror = ti.field(ti.i32, shape=())
         self.overflow = ti.field(ti.i32, shape=())           # images that did not fit
-        # scratch of permute_fluid
-        self._px = ti.Vector.field(2, float, shape=nf)
-        self._pu = ti.Vector.field(2, float, shape=nf)
-        self._pa = ti.Vector.field(2, float, shape=nf)
-        self._pp = ti.field(float, shape=nf)
-        self._pi = ti.field(ti.i32, shape=nf)
-        self._pf = ti.field(ti.i32, shape=nf)
+        # what a particle keeps from step to step (sorted with it), each with permute_fluid's scratch
+        self._persistent = [(f, ti.Vector.field(2, f.dtype, shape=nf) if isinstance(f, ti.MatrixField)
+                             else ti.field(f.dtype, shape=nf))
+                            for f in (self.x, self.u, self.a_last, self.p, self.pid, self.fs)]
 
     def load(self, x: np.ndarray, u: np.ndarray | None = None, p: np.ndarray | None = None,
              pid: np.ndarray | None = None, a_last: np.ndarray | None = None, fs: np.ndarray | None = None):
@@ -145,16 +142,8 @@ class ParticleState:
     def _permute(self, order: ti.types.ndarray()):
         for i in range(self.n_fluid):
             k = order[i]
-            self._px[i] = self.x[k]
-            self._pu[i] = self.u[k]
-            self._pa[i] = self.a_last[k]
-            self._pp[i] = self.p[k]
-            self._pi[i] = self.pid[k]
-            self._pf[i] = self.fs[k]
+            for f, tmp in ti.static(self._persistent):
+                tmp[i] = f[k]
         for i in range(self.n_fluid):
-            self.x[i] = self._px[i]
-            self.u[i] = self._pu[i]
-            self.a_last[i] = self._pa[i]
-            self.p[i] = self._pp[i]
-            self.pid[i] = self._pi[i]
-            self.fs[i] = self._pf[i]
+            for f, tmp in ti.static(self._persistent):
+                f[i] = tmp[i]

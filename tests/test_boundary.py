@@ -173,3 +173,27 @@ def test_keep_out_clamps_on_the_side_the_particle_is_on_and_around_bars():
     assert crossed == 0 and clamped == 1
     np.testing.assert_allclose(x[0], [0.3, 0.3105], atol=1e-7)
     np.testing.assert_allclose(v[0], [0.0, 0.0], atol=1e-7)
+
+
+def test_state_load_export_and_permute_keep_each_particle_whole():
+    """The particle state goes in and out through one kernel each; the cell sort's permutation
+    moves every persistent field of a particle together and leaves the image slots alone."""
+    rng = np.random.default_rng(3)
+    n = 50
+    st = ParticleState(n, 16)
+    x, u, a = (rng.random((n, 2)).astype(np.float32) for _ in range(3))
+    p = rng.random(n).astype(np.float32)
+    fs = (rng.random(n) < 0.3).astype(np.int32)
+    st.load(x, u, p, a_last=a, fs=fs)
+    out = st.export()
+    for k, v in (("x", x), ("u", u), ("p", p), ("a_last", a), ("fs", fs), ("pid", np.arange(n))):
+        np.testing.assert_array_equal(out[k], v, err_msg=k)
+    img = st.x.to_numpy()[n:]
+    assert (img == 0).all()  # the image slots are cleared
+    st.x[n] = [7.0, 8.0]     # an image slot's value must survive the permutation
+    order = rng.permutation(n)
+    st.permute_fluid(order)
+    moved = st.export()
+    for k, v in (("x", x), ("u", u), ("p", p), ("a_last", a), ("fs", fs), ("pid", np.arange(n))):
+        np.testing.assert_array_equal(moved[k], v[order], err_msg=k)
+    assert tuple(st.x[n]) == (7.0, 8.0)
