@@ -26,9 +26,9 @@ import tempfile
 import time
 
 from ._common import ROOT, machine, table, write
+from scc_taichi.solver.isph import STAGES  # noqa: E402 (after _common puts the project on the path)
 
 CONFIG = ROOT / "configs" / "slump.json"
-STAGES = ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")
 WARMUP = 3  # steps not timed in the step-cost runs
 
 _FIRST_STEP = r"""

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .state import np_real
 
 MAX_NEAR_WALLS = 4
 RULES = {"free_slip": 0, "paper": 1, "no_slip": 2}

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import io
+from .state import PERSISTENT
 
 NPZ, META = "checkpoint.npz", "checkpoint.json"
 VERSION = 1
@@ -24,7 +25,7 @@ def save(run_dir: Path, sim, loop_state: dict) -> None:
     st = sim.state
     nf = st.n_fluid
     s = st.export()
-    arrays = {k: s[k] for k in ("x", "u", "p", "pid", "a_last", "fs")}
+    arrays = {k: s[k] for k in PERSISTENT}
     buf = _io.BytesIO()
     np.savez(buf, **arrays)
     io.atomic_write_bytes(Path(run_dir) / NPZ, buf.getvalue())

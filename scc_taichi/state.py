@@ -16,6 +16,10 @@ import numpy as np
 import taichi as ti
 
 
+# what a fluid particle keeps from step to step: sorted with it (permute_fluid), checkpointed
+PERSISTENT = ("x", "u", "p", "pid", "a_last", "fs")
+
+
 def np_real():
     return np.float64 if ti.lang.impl.get_runtime().default_fp == ti.f64 else np.float32
 
@@ -51,10 +55,10 @@ class ParticleState:
         self.n_img = ti.field(ti.i32, shape=())
         self.n_mirror = ti.field(ti.i32, shape=())
         self.overflow = ti.field(ti.i32, shape=())           # images that did not fit
-        # what a particle keeps from step to step (sorted with it), each with permute_fluid's scratch
+        # the PERSISTENT fields, each with permute_fluid's scratch copy
         self._persistent = [(f, ti.Vector.field(2, f.dtype, shape=nf) if isinstance(f, ti.MatrixField)
                              else ti.field(f.dtype, shape=nf))
-                            for f in (self.x, self.u, self.a_last, self.p, self.pid, self.fs)]
+                            for f in (getattr(self, name) for name in PERSISTENT)]
 
     def load(self, x: np.ndarray, u: np.ndarray | None = None, p: np.ndarray | None = None,
              pid: np.ndarray | None = None, a_last: np.ndarray | None = None, fs: np.ndarray | None = None):
