@@ -142,18 +142,21 @@ class CG:
     def _row(self, i, d0, use_rule: ti.template(), write: ti.template()):
         """Row i of M from the assembled table: the diagonal block and the coupling counts (lower,
         lower with a rule, upper, upper with a rule); with ``write``, the couplings go to their
-        CSR slots."""
+        CSR slots (and the diagonal is not computed). The diagonal is scalar but for a row's own
+        images with a matrix rule (a free-slip wall's), which a second loop adds, for those rows
+        only: a 2x2 product inside a branch of the coupling loop costs every coupling (see above)."""
         I = ti.Matrix.identity(float, self.dim)
-        D = d0 * I
+        D = I
         lo, lr, up, ur = 0, 0, 0, 0
-        if self.fixed[i]:
-            D = I
-        else:
+        if not self.fixed[i]:
+            wsum = 0.0      # sum of w_ik: the diagonal's coupling part
+            own = 0.0       # the row's own images with a rule a I: w a back off the diagonal
+            own_rule = 0    # ... and with a matrix rule
             for k in range(self.nb.nn[i]):
                 j = self.nb.nbr[i, k]
                 s = self.st.src[j]
                 w = self.w[i, k]
-                D += w * I
+                wsum += w
                 rule = -1
                 wc = w  # the coupling's weight: w, or w a for a rule A = a I
                 if ti.static(use_rule and self.dim > 1):
@@ -165,9 +168,9 @@ class CG:
                             wc = w * a
                 if s == i:
                     if rule >= 0:
-                        D -= w * self.rule(rule)
+                        own_rule = 1
                     else:
-                        D -= wc * I
+                        own += wc
                 elif not self.fixed[s] and wc != 0.0:  # w = 0 beyond the pair's own support
                     slot = 0
                     if s < i:
@@ -193,6 +196,15 @@ class CG:
                         self.cw[slot] = wc
                         if ti.static(self.dim > 1):
                             self.cr[slot] = rule
+            if ti.static(not write):
+                D = (d0 + wsum - own) * I
+                if ti.static(use_rule and self.dim > 1):
+                    if own_rule:
+                        for k in range(self.nb.nn[i]):
+                            j = self.nb.nbr[i, k]
+                            if j >= self.n:
+                                if self.st.src[j] == i and self.img_a[j - self.n] > 1.5:
+                                    D -= self.w[i, k] * self.rule(j)
         return D, lo, lr, up, ur
 
     @ti.kernel
@@ -421,11 +433,13 @@ class CG:
                 slot = self.n_mz[i]
                 self.mz_id[i, slot] = b
                 self.mz[i, slot] = ti.zero(B)
-                self.n_mz[i] += 1
+                self.n_mz[i] = slot + 1
             else:
                 full = 1
         if slot >= 0:
-            self.mz[i, slot] += B
+            # a plain store: "+=" on a field slot other than the loop's own index compiles to an
+            # atomic add (a compare-and-swap loop for floats) in a parallel loop
+            self.mz[i, slot] = self.mz[i, slot] + B
         return full
 
     @ti.kernel
