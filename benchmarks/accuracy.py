@@ -10,7 +10,7 @@ process (so f32/f64 can differ), frames off, with the settings of its series cha
 - at dx = 4 mm, one change each from the default: kernel (cubic, Wendland), fixed smoothing
   length, plain velocity gradient, mu_0/mu_p = 10 and 100 (series mu0_ratio) and 1000 (the default,
   again) and 10,000 (mu0_stiff), the force bound's factor 0.25 (the default, again), 0.5 and 1.0, PPE tolerance 1e-3, 1e-4, 1e-6, the viscous CG's tolerance 1e-5 (the default, again), 1e-4 and
-  1e-3, f64,
+  1e-3, the free surface's pressure release 0 (the default, again), 0.5 and 0.7, f64,
   dt_max 5, 10 and 50 ms (default 20), CFL 0.2 (the default, again: the reference of this series in the same code), 0.3 and 0.4, and no at-rest stop (60 s: how much the spread still creeps after the default stop);
 - band, band_2.8: the default 2 mm and 2.8 mm runs again with one numerical setting perturbed (PPE
   tolerance 1e-6, dt_max 10 ms, f64): how far single runs scatter at these resolutions;
@@ -49,6 +49,7 @@ SERIES = {
     "mu0_stiff": [(f"mu0/mu_p {r:g}", BASE_DX, [f"material.mu0_ratio={r}"]) for r in (1000.0, 10000.0)],
     "force_factor": [(f"force factor {f:g}", BASE_DX, [f"numerics.force_factor={f}"]) for f in (0.25, 0.5, 1.0)],
     "ppe_tol": [(f"ppe_tol {t:g}", BASE_DX, [f"numerics.ppe_tol={t}"]) for t in (1e-3, 1e-4, 1e-6)],
+    "free_surface_release": [(f"release {r:g}", BASE_DX, [f"numerics.free_surface_release={r}"]) for r in (0.0, 0.5, 0.7)],
     "visc_tol": [(f"visc_tol {t:g}", BASE_DX, [f"numerics.visc_tol={t}"]) for t in (1e-5, 1e-4, 1e-3)],
     "precision": [("f64", BASE_DX, ["numerics.precision=f64"])],
     "dt_max": [(f"dt_max {d:g} s", BASE_DX, [f"numerics.dt_max={d}"]) for d in (0.005, 0.01, 0.05)],
@@ -158,7 +159,7 @@ def plot(rows, path):
         ax.annotate(tag(r, f"{r['dx_mm']:g} mm"), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                     xytext=(5, 4), fontsize=8)
     markers = dict(kernel="s", smoothing="^", velocity_gradient="v", mu0_ratio="D", ppe_tol="P", precision="*",
-                   dt_max="<", rest="X", band="o", visc_tol="p", **{"band_2.8": "h"})
+                   dt_max="<", rest="X", band="o", visc_tol="p", free_surface_release="d", **{"band_2.8": "h"})
     for name, m in markers.items():
         pts = [r for r in rows if r["series"] == name and r.get("wall_s")]
         if pts:

@@ -67,6 +67,10 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
           "stays one without the scan cone; an interior one needs a cone 5 deg and 10 % wider): no flicker of particles near the limit (0 = none; 0.1 blew up "
           "the 6 mm slump at 7 s, README Speed)",
           lo=0.0, hi=0.5),
+        P("free_surface_release", 0.0, float, "-",
+          "the share of its last pressure a free-surface particle keeps as its Dirichlet value for the next "
+          "step (0 = p = 0 at once, the paper): a particle that just became one lets its pressure go over "
+          "a few steps instead of in one", lo=0.0, hi=0.9),
         P("cfl", 0.2, float, "-", "CFL number C in dt = C h_min / max|u|", lo=0.01, hi=1.0, lo_open=True),
         P("cfl_redo", 0.0, float, "-",
           "a step that ends with max|u| dt / h_min above cfl_redo * cfl is taken again with a shorter "

@@ -21,7 +21,7 @@ def _prepare(sim):
     sim.bnd.set_time(0.0)
     assert sim.bnd.build() == 0
     sim.nbrs.build(sim.cfg.numerics.free_surface_div_r)
-    sim._assemble_ppe(1e-3, 0)
+    sim._assemble_ppe(1e-3, 0, 0.0, False)
 
 
 def _run(sim, t_end, check=None):
@@ -89,6 +89,36 @@ def test_cg_recovers_manufactured_pressure(preconditioner):
         sim2.cg_p.x.fill(0.0)
         it_jacobi, _ = sim2.cg_p.solve(0.0, False, "jacobi", 1.5, 1e-5, 2000)  # its true floor
         assert it < 0.6 * it_jacobi, (it, it_jacobi)
+
+
+def test_free_surface_release_holds_the_dirichlet_value():
+    """numerics.free_surface_release = f: a free-surface particle's Dirichlet value is f p^n, not 0.
+    A still tank whose surface particles carry 100 Pa: with f = 0.5 they hold 50 Pa and, the PPE
+    being a Laplacian with walls that pass a constant on (p_image = p_src + cp), the interior
+    solution is the one of f = 0 shifted by the same 50 Pa."""
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER,
+                      {"dx": 0.004, "free_surface_release": 0.5})
+    sim = _sim(cfg)
+    _prepare(sim)
+    n = sim.state.n_fluid
+    fs = sim.state.fs.to_numpy()[:n].astype(bool)
+    assert 10 < fs.sum() < n // 4
+    sim.state.u.fill(0.0)
+    sols = {}
+    for release, p_surface in ((0.0, 0.0), (0.5, 100.0)):
+        p = np.zeros(sim.state.n_total, np.float32)
+        p[:n][fs] = p_surface
+        sim.state.p.from_numpy(p)
+        assert sim._assemble_ppe(1e-3, 0, release, release > 0) == fs.sum()
+        sim.cg_p.x.fill(0.0)
+        _, res = sim.cg_p.solve(0.0, False, "ssor", 1.5, 1e-6, 5000)
+        assert res <= 1e-6
+        sim._take_pressure(0, release)
+        sols[release] = sim.state.p.to_numpy()[:n]
+    p0, p1 = sols[0.0], sols[0.5]
+    assert np.all(p0[fs] == 0.0) and np.all(p1[fs] == 50.0)
+    assert p0[~fs].max() > 500.0  # hydrostatic: ~rho g H = 981 Pa at the floor
+    np.testing.assert_allclose(p1[~fs] - p0[~fs], 50.0, atol=0.5)
 
 
 def test_deflated_cg_steps_like_ssor_and_auto_switches():

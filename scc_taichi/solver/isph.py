@@ -109,6 +109,7 @@ class ISPH:
         self.du = ti.Vector.field(2, float, shape=n_f)    # scratch: velocity increments [m/s]
         self.img_c = ti.Vector.field(2, float, shape=max(1, cap))  # scratch: images' constant velocity parts
         self.p_old = ti.field(float, shape=st.n_total)  # p^n of every slot (incremental projection)
+        self.p_dir = ti.field(float, shape=n_f)  # the free surface's Dirichlet values (free_surface_release)
         self.a_bak = ti.Vector.field(2, float, shape=n_f)  # a_last at the step's start (a redone step restores it)
         self.max_u = ti.field(float, shape=())
         self.max_a = ti.field(float, shape=())
@@ -235,12 +236,17 @@ class ISPH:
             self.state.u[i] = self.cg_u.x[i]
 
     @ti.kernel
-    def _assemble_ppe(self, dt: float, incremental: ti.template()) -> ti.i32:
+    def _assemble_ppe(self, dt: float, incremental: ti.template(), release: float, released: ti.template()) -> ti.i32:
         """Shao-Lo Laplacian: (A p)_i = sum_k w_ik (p_i - p_k), w_ik = -2 m F_ik / rho^2 >= 0, images
         p_k = p_src + cp_k. Solves A p^{n+1} = -div u**/dt (+ A p^n, incremental); the known parts
-        go to b: b_i = -div u**_i / dt + sum_k w_ik cp_k (+ (A p^n)_i) ; x = p^n (warm start)."""
+        go to b: b_i = -div u**_i / dt + sum_k w_ik cp_k (+ (A p^n)_i) (+ sum_k w_ik p_D(src k) over
+        the free-surface sources, release > 0); x = p^n (warm start). The free surface's Dirichlet
+        value p_D = release p^n (0: the paper's p = 0)."""
         c = -2.0 * self.mass / (self.rho * self.rho)
         nfs = 0
+        if ti.static(released):
+            for i in range(self.state.n_fluid):
+                self.p_dir[i] = release * self.state.p[i] if self.state.fs[i] else 0.0
         for i in range(self.state.n_fluid):
             div = 0.0
             b = 0.0
@@ -253,6 +259,8 @@ class ISPH:
                     b += w * self.state.cp[j]
                 if ti.static(incremental):
                     b += w * (self.state.p[i] - self.state.p[j])
+                if ti.static(released):
+                    b += w * self.p_dir[self.state.src[j]]
             self.cg_p.b[i] = ti.Vector([-div / dt + b])
             self.cg_p.fixed[i] = self.state.fs[i]
             self.cg_p.x[i] = ti.Vector([self.state.p[i]])
@@ -271,11 +279,13 @@ class ISPH:
             self.cg_p.b[i][0] -= m
 
     @ti.kernel
-    def _take_pressure(self, clamp: ti.i32):
+    def _take_pressure(self, clamp: ti.i32, release: float):
         for i in range(self.state.n_fluid + self.state.n_img[None]):
             self.p_old[i] = self.state.p[i]
         for i in range(self.state.n_fluid):
             p = self.cg_p.x[i][0]
+            if release > 0.0 and self.state.fs[i]:
+                p = self.p_dir[i]
             if clamp:
                 p = ti.max(p, 0.0)
             self.state.p[i] = p
@@ -422,7 +432,7 @@ class ISPH:
         self.bnd.images_velocity(shift)
         t2 = time.perf_counter()
         # --- 3. pressure Poisson equation and projection --------------------------------------------
-        nfs = self._assemble_ppe(dt, 1 if incremental else 0)
+        nfs = self._assemble_ppe(dt, 1 if incremental else 0, num.free_surface_release, num.free_surface_release > 0)
         if nfs == 0:
             self._project_mean()
         t3 = time.perf_counter()
@@ -436,7 +446,7 @@ class ISPH:
         self.ppe_ssor_estimate = 2 * ppe_it if self.cg_p.coarse else ppe_it
         self._check_cg("pressure", ppe_it, ppe_res, num.ppe_tol, num.ppe_max_iter)
         t4 = time.perf_counter()
-        self._take_pressure(1 if num.negative_pressure == "clamp" else 0)
+        self._take_pressure(1 if num.negative_pressure == "clamp" else 0, num.free_surface_release)
         self.bnd.images_pressure()
         self._pressure_accel(1.0 if incremental else 0.0, corrected)
         self._correct(dt)
