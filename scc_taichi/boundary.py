@@ -156,6 +156,7 @@ class Boundary:
 
     @ti.kernel
     def _set_time(self, t: ti.f64):
+        ti.loop_config(serialize=True)  # a handful of walls: the thread pool's wake-up costs more
         for k in range(self.nw):
             on = 1 if k < self.n_walls else 0
             t0, t1 = self.w_t0[k], self.w_t1[k]
@@ -428,6 +429,7 @@ class Boundary:
         The last term gives the image the wall-normal body-force increment of the current step:
         the hydrostatic pressure rule cp already carries that part of g, so without it the wall
         would be counted twice (once as a velocity jump in div u*, once in cp)."""
+        ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
             A = self.st.A[k]
             gs = dt * self.st.gn[k]
@@ -436,6 +438,7 @@ class Boundary:
     @ti.kernel
     def images_copy_scalars(self):
         """mu_eff, tau and smoothing level of images from their source."""
+        ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
             s = self.st.src[k]
             self.st.mu[k] = self.st.mu[s]
@@ -443,5 +446,6 @@ class Boundary:
 
     @ti.kernel
     def images_pressure(self):
+        ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
             self.st.p[k] = self.st.p[self.st.src[k]] + self.st.cp[k]

@@ -137,6 +137,7 @@ class NeighbourSearch:
                             lo = mid + 1
                     lev = lo
             self.st.lev[i] = lev
+        ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
             self.st.lev[k] = self.st.lev[self.st.src[k]]
 

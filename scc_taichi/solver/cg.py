@@ -213,6 +213,7 @@ class CG:
             # a rule that is a multiple of I (no slip -I, the paper's 0, a ghost's I) makes a plain
             # coupling of weight w a (2: a genuine matrix, a free-slip reflection): in the creeping
             # slump most particles see the no-slip floor's images
+            ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
             for j in range(self.st.n_img[None]):
                 A = self.st.A[self.n + j]
                 a = 2.0

@@ -209,6 +209,7 @@ class ISPH:
         cuts those of the fast collapse by a third (15.8 -> 9.9), at the same tolerance."""
         c = -dt * self.mass / (self.rho * self.rho)
         nf = self.state.n_fluid
+        ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for j in range(nf, nf + self.state.n_img[None]):
             # an image's constant part (a loop of its own: the 2x2 product inside the branch of the
             # neighbour loop below made that loop several times slower)
