@@ -21,7 +21,7 @@ def _prepare(sim):
     sim.bnd.set_time(0.0)
     assert sim.bnd.build() == 0
     sim.nbrs.build(sim.cfg.numerics.free_surface_div_r)
-    sim._assemble_ppe(1e-3, 0, 0.0, False)
+    sim._assemble_ppe(1e-3, 0, 0.0)
 
 
 def _run(sim, t_end, check=None):
@@ -109,7 +109,7 @@ def test_free_surface_release_holds_the_dirichlet_value():
         p = np.zeros(sim.state.n_total, np.float32)
         p[:n][fs] = p_surface
         sim.state.p.from_numpy(p)
-        assert sim._assemble_ppe(1e-3, 0, release, release > 0) == fs.sum()
+        assert sim._assemble_ppe(1e-3, 0, release) == fs.sum()
         sim.cg_p.x.fill(0.0)
         _, res = sim.cg_p.solve(0.0, False, "ssor", 1.5, 1e-6, 5000)
         assert res <= 1e-6

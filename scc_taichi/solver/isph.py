@@ -237,7 +237,7 @@ class ISPH:
             self.state.u[i] = self.cg_u.x[i]
 
     @ti.kernel
-    def _assemble_ppe(self, dt: float, incremental: ti.template(), release: float, released: ti.template()) -> ti.i32:
+    def _assemble_ppe(self, dt: float, incremental: ti.template(), release: ti.template()) -> ti.i32:
         """Shao-Lo Laplacian: (A p)_i = sum_k w_ik (p_i - p_k), w_ik = -2 m F_ik / rho^2 >= 0, images
         p_k = p_src + cp_k. Solves A p^{n+1} = -div u**/dt (+ A p^n, incremental); the known parts
         go to b: b_i = -div u**_i / dt + sum_k w_ik cp_k (+ (A p^n)_i) (+ sum_k w_ik p_D(src k) over
@@ -245,7 +245,7 @@ class ISPH:
         value p_D = release p^n (0: the paper's p = 0)."""
         c = -2.0 * self.mass / (self.rho * self.rho)
         nfs = 0
-        if ti.static(released):
+        if ti.static(release > 0):
             for i in range(self.state.n_fluid):
                 self.p_dir[i] = release * self.state.p[i] if self.state.fs[i] else 0.0
         for i in range(self.state.n_fluid):
@@ -260,7 +260,7 @@ class ISPH:
                     b += w * self.state.cp[j]
                 if ti.static(incremental):
                     b += w * (self.state.p[i] - self.state.p[j])
-                if ti.static(released):
+                if ti.static(release > 0):
                     b += w * self.p_dir[self.state.src[j]]
             self.cg_p.b[i] = ti.Vector([-div / dt + b])
             self.cg_p.fixed[i] = self.state.fs[i]
@@ -280,13 +280,14 @@ class ISPH:
             self.cg_p.b[i][0] -= m
 
     @ti.kernel
-    def _take_pressure(self, clamp: ti.i32, release: float):
+    def _take_pressure(self, clamp: ti.i32, release: ti.template()):
         for i in range(self.state.n_fluid + self.state.n_img[None]):
             self.p_old[i] = self.state.p[i]
         for i in range(self.state.n_fluid):
             p = self.cg_p.x[i][0]
-            if release > 0.0 and self.state.fs[i]:
-                p = self.p_dir[i]
+            if ti.static(release > 0):
+                if self.state.fs[i]:
+                    p = self.p_dir[i]
             if clamp:
                 p = ti.max(p, 0.0)
             self.state.p[i] = p
@@ -433,7 +434,7 @@ class ISPH:
         self.bnd.images_velocity(shift)
         t2 = time.perf_counter()
         # --- 3. pressure Poisson equation and projection --------------------------------------------
-        nfs = self._assemble_ppe(dt, 1 if incremental else 0, num.free_surface_release, num.free_surface_release > 0)
+        nfs = self._assemble_ppe(dt, 1 if incremental else 0, num.free_surface_release)
         if nfs == 0:
             self._project_mean()
         t3 = time.perf_counter()
