@@ -158,9 +158,11 @@ def plot(rows, path):
     for r in res:
         ax.annotate(tag(r, f"{r['dx_mm']:g} mm"), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                     xytext=(5, 4), fontsize=8)
-    markers = dict(kernel="s", smoothing="^", velocity_gradient="v", mu0_ratio="D", ppe_tol="P", precision="*",
-                   dt_max="<", rest="X", band="o", visc_tol="p", free_surface_release="d", **{"band_2.8": "h"})
-    for name, m in markers.items():
+    # every series but the resolution line and the explicit/implicit pair (another quantity: the
+    # spread at 1 s) gets a marker of its own, in SERIES order: a new series is on the chart too
+    scattered = [name for name in SERIES if name not in ("resolution", "viscous")]
+    shapes = "o h s ^ v D P * < X p d > H 8 1 2 3 4 +".split()
+    for name, m in zip(scattered, shapes * (len(scattered) // len(shapes) + 1)):
         pts = [r for r in rows if r["series"] == name and r.get("wall_s")]
         if pts:
             ax.scatter([r["wall_s"] for r in pts], [100 * abs(r["err_analytic"]) for r in pts], marker=m, s=55,
