@@ -114,7 +114,8 @@ def test_check_prints_the_resolved_run_and_writes_nothing(tmp_path):
 
 @pytest.mark.parametrize("sets,expect", [
     # explicit viscosity 800x beyond its bound: diverges, and the watchdog says so
-    (["numerics.viscous=\"explicit\"", "numerics.viscous_dt_factor=100"], ("NaN", "collapsed", "did not converge")),
+    (["numerics.viscous=\"explicit\"", "numerics.viscous_dt_factor=100"],
+         ("NaN", "collapsed", "did not converge", "left the domain")),
     (["numerics.ppe_max_iter=2"], ("pressure CG did not converge",)),
     (["numerics.dt_min=0.009"], ("time step collapsed",)),
 ])

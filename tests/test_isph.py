@@ -21,7 +21,7 @@ def _prepare(sim):
     sim.bnd.set_time(0.0)
     assert sim.bnd.build() == 0
     sim.nbrs.build(sim.cfg.numerics.free_surface_div_r)
-    sim._assemble_ppe(1e-3, 0, 0.0)
+    sim._assemble_ppe(1e-3, 0, 0.0, 1)
 
 
 def _run(sim, t_end, check=None):
@@ -109,7 +109,7 @@ def test_free_surface_release_holds_the_dirichlet_value():
         p = np.zeros(sim.state.n_total, np.float32)
         p[:n][fs] = p_surface
         sim.state.p.from_numpy(p)
-        assert sim._assemble_ppe(1e-3, 0, release) == fs.sum()
+        assert sim._assemble_ppe(1e-3, 0, release, 1) == fs.sum()
         sim.cg_p.x.fill(0.0)
         _, res = sim.cg_p.solve(0.0, False, "ssor", 1.5, 1e-6, 5000)
         assert res <= 1e-6
@@ -148,6 +148,33 @@ def test_deflated_cg_steps_like_ssor_and_auto_switches():
     auto.ppe_ssor_estimate = 0
     auto.step()
     assert auto.cg_p.coarse == 0
+
+
+def test_the_overlapped_ppe_setup_gives_the_sequential_step():
+    """numerics.overlap_ppe_setup: the PPE's matrix, compaction and deflation built on the second
+    thread during the viscous solve give the step the sequential path takes, within the CG
+    tolerance (the same arithmetic compiled into another kernel rounds differently: fast math),
+    with the SSOR PPE (first step) and the deflated one. A branch that left the matrix of the last
+    step, or no compaction, would be off by far more."""
+    def run(overlap):
+        cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, dict(TABLE1, mu0_ratio=1000.0),
+                          {"dx": 0.004, "wall_velocity": "no_slip", "overlap_ppe_setup": overlap})
+        sim = _sim(cfg, cold=True)  # cold start: the PPE has work to do
+        sim.step()
+        out = [(sim.state.u.to_numpy()[: sim.state.n_fluid], sim.state.p.to_numpy()[: sim.state.n_fluid],
+                sim.cg_p.coarse, sim.last.visc_iter)]
+        for _ in range(3):
+            sim.ppe_ssor_estimate = 1000  # deflate the PPE
+            sim.step()
+            out.append((sim.state.u.to_numpy()[: sim.state.n_fluid], sim.state.p.to_numpy()[: sim.state.n_fluid],
+                        sim.cg_p.coarse, sim.last.visc_iter))
+        return out
+    seq, ovl = run(False), run(True)
+    assert seq[0][2] == ovl[0][2] == 0
+    for n, ((u0, p0, k0, v0), (u1, p1, k1, v1)) in enumerate(zip(seq, ovl)):
+        assert k0 == k1 and (k0 > 0) == (n > 0) and abs(v0 - v1) <= 1
+        assert np.abs(p1 - p0).max() < 1e-4 * np.abs(p0).max()
+        assert np.abs(u1 - u0).max() < 1e-4 * np.abs(u0).max()
 
 
 # ---------------------------------------------------------------------------------- hydrostatic

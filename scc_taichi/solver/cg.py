@@ -119,6 +119,8 @@ class CG:
         if dim > 1:  # per image: a where its rule is a I, 2 for a genuine matrix (see _compact)
             self.img_a = ti.field(float, shape=max(1, state.image_capacity))
         self.iterations = 0
+        self.it_f = ti.field(ti.i32, shape=())      # iterations and coarse unknowns of a solve or a
+        self.coarse_k = ti.field(ti.i32, shape=())  # deflation set up inside another kernel (ISPH)
         self.coarse = 0            # coarse unknowns of the last deflated solve (0: none)
         # deflation: aggregates on a square grid over the search bounds, edge >= 2 supports
         self.agg_edge = max(float(deflation_cell), 2.0 * nbrs.cell) if deflation_cell > 0 else 0.0
@@ -209,6 +211,12 @@ class CG:
 
     @ti.kernel
     def _compact(self, d0: float, use_rule: ti.template(), omega: float):
+        self._compact_rows(d0, use_rule, omega)
+
+    @ti.func
+    def _compact_rows(self, d0, use_rule: ti.template(), omega):
+        """The compaction (see _row): its loops are parallel at a kernel's top level, serial inside
+        another loop (ISPH's overlapped PPE set-up)."""
         if ti.static(use_rule and self.dim > 1):
             # a rule that is a multiple of I (no slip -I, the paper's 0, a ghost's I) makes a plain
             # coupling of weight w a (2: a genuine matrix, a free-slip reflection): in the creeping
@@ -336,6 +344,12 @@ class CG:
 
     @ti.kernel
     def _solve_ssor(self, tol: float, max_iter: ti.i32) -> ti.i32:
+        return self._ssor(tol, max_iter)
+
+    @ti.func
+    def _ssor(self, tol, max_iter):
+        """The SSOR-preconditioned CG (serial); returns the iterations, the relative residual goes
+        to ``residual``."""
         # r0 = b - M x0 (in Aq); split residual r^ = D~^1/2 (D~ + L)^-1 r0 (in r); q: search direction;
         # Aq: S q; dy: the sum of the steps in y; x stays x0 until x += (D~ + U)^-1 D~^1/2 dy at the end
         bnorm, rr, res = self._initial_residual(self.Aq)
@@ -396,8 +410,8 @@ class CG:
         return it
 
     # ------------------------------------------------------------------ deflation (serial)
-    @ti.kernel
-    def _aggregate(self, edge: float) -> ti.i32:
+    @ti.func
+    def _aggregate(self, edge):
         """agg[i]: the aggregate (coarse cell of edge ``edge``) of each unknown row, numbered in
         row order; -1 on Dirichlet rows. Returns the number of aggregates."""
         ncx = ti.cast(ti.ceil(self.nb.nx * self.nb.cell / edge), ti.i32) + 1
@@ -443,8 +457,8 @@ class CG:
             self.mz[i, slot] = self.mz[i, slot] + B
         return full
 
-    @ti.kernel
-    def _deflation_setup(self, K: ti.i32) -> ti.i32:
+    @ti.func
+    def _deflation_setup(self, K):
         """M Z by rows (parallel: each row its own slots), then E = Z^T M Z (K coarse unknowns).
         Returns the rows that touch more than NS aggregates."""
         full = 0
@@ -609,19 +623,32 @@ class CG:
         """Aggregates, Z^T M, E and E^-1; returns the coarse unknowns (0: deflation not possible)."""
         if self.agg_edge <= 0:
             return 0
-        edge = self.agg_edge
-        while True:
-            k = int(self._aggregate(edge))
-            if k * self.dim <= KMAX:
-                break
-            edge *= 2.0
-        K = k * self.dim
-        if K == 0 or self._deflation_setup(K):
-            return 0
-        return K if self._factor(K) else 0
+        return int(self._deflation_kernel(self.agg_edge))
 
     @ti.kernel
-    def _factor(self, K: ti.i32) -> ti.i32:
+    def _deflation_kernel(self, edge: float) -> ti.i32:
+        return self._deflation(edge)
+
+    @ti.func
+    def _deflation(self, edge0):
+        """Aggregates (the edge doubled until there are at most KMAX coarse unknowns), M Z, E and
+        its LU factors; returns the coarse unknowns, 0 where deflation is not possible (no
+        unknown row, a row of M Z over NS aggregates, a pivot that is not positive)."""
+        edge = edge0
+        k = self._aggregate(edge)
+        while k * self.dim > KMAX:
+            edge *= 2.0
+            k = self._aggregate(edge)
+        K = k * self.dim
+        full = self._deflation_setup(K)
+        ok = self._factor(K)
+        res = 0
+        if K > 0 and full == 0 and ok:
+            res = K
+        return res
+
+    @ti.func
+    def _factor(self, K):
         """E = L U in place (Doolittle, no pivoting: E = Z^T M Z of a diagonally dominant M is
         diagonally dominant, its pivots positive). Returns 0 for a pivot that is not positive and
         finite (E singular or M not of that kind: the caller falls back to SSOR). In f64, serial;
@@ -664,12 +691,20 @@ class CG:
     def solve(self, d0: float, use_rule: bool, preconditioner: str, omega: float, tol: float,
               max_iter: int) -> tuple[int, float]:
         """Solve M x = b from the current x (warm start). Returns (iterations, relative residual)."""
+        return self.iterate(self.prepare(d0, use_rule, preconditioner, omega), tol, max_iter)
+
+    def prepare(self, d0: float, use_rule: bool, preconditioner: str, omega: float) -> int:
+        """Compact M (and set up the deflation); returns the preconditioner kind to iterate with."""
         kind = PRECONDITIONERS[preconditioner]
         self._compact(d0, use_rule, omega if kind >= 2 else 1.0)
         self.coarse = 0
         if kind == 3:
             self.coarse = self._prepare_deflation()
             kind = 3 if self.coarse else 2
+        return kind
+
+    def iterate(self, kind: int, tol: float, max_iter: int) -> tuple[int, float]:
+        """The CG on the compacted M (see prepare) from the current x."""
         if kind == 2:
             it = self._solve_ssor(tol, max_iter)
         else:

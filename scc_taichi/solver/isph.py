@@ -32,7 +32,7 @@ from ..boundary import Boundary, image_capacity
 from ..neighbors import NeighbourSearch
 from ..rheology import cross, shear_rate
 from ..state import ParticleState
-from .cg import CG
+from .cg import CG, PRECONDITIONERS
 
 
 MAX_REDOS = 3  # a step is taken at most this many times more (each with a shorter dt)
@@ -237,12 +237,14 @@ class ISPH:
             self.state.u[i] = self.cg_u.x[i]
 
     @ti.kernel
-    def _assemble_ppe(self, dt: float, incremental: ti.template(), release: ti.template()) -> ti.i32:
+    def _assemble_ppe(self, dt: float, incremental: ti.template(), release: ti.template(),
+                      matrix: ti.template()) -> ti.i32:
         """Shao-Lo Laplacian: (A p)_i = sum_k w_ik (p_i - p_k), w_ik = -2 m F_ik / rho^2 >= 0, images
         p_k = p_src + cp_k. Solves A p^{n+1} = -div u**/dt (+ A p^n, incremental); the known parts
         go to b: b_i = -div u**_i / dt + sum_k w_ik cp_k (+ (A p^n)_i) (+ sum_k w_ik p_D(src k) over
         the free-surface sources, release > 0); x = p^n (warm start). The free surface's Dirichlet
-        value p_D = release p^n (0: the paper's p = 0)."""
+        value p_D = release p^n (0: the paper's p = 0). matrix = 0: w and the Dirichlet rows are
+        there already (_ppe_matrix, overlapped with the viscous solve); b and x only."""
         c = -2.0 * self.mass / (self.rho * self.rho)
         nfs = 0
         if ti.static(release > 0):
@@ -254,7 +256,8 @@ class ISPH:
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
                 w = c * self.nbrs.F[i, k]
-                self.cg_p.w[i, k] = w
+                if ti.static(matrix):
+                    self.cg_p.w[i, k] = w
                 div -= self.V * (self.state.u[i] - self.state.u[j]).dot(self.nbrs.gw[i, k])
                 if j >= self.state.n_fluid:
                     b += w * self.state.cp[j]
@@ -263,10 +266,48 @@ class ISPH:
                 if ti.static(release > 0):
                     b += w * self.p_dir[self.state.src[j]]
             self.cg_p.b[i] = ti.Vector([-div / dt + b])
-            self.cg_p.fixed[i] = self.state.fs[i]
+            if ti.static(matrix):
+                self.cg_p.fixed[i] = self.state.fs[i]
             self.cg_p.x[i] = ti.Vector([self.state.p[i]])
             nfs += self.state.fs[i]
         return nfs
+
+    @ti.func
+    def _ppe_matrix(self):
+        """The PPE's weights and Dirichlet rows (as _assemble_ppe writes them); returns the
+        free-surface count."""
+        c = -2.0 * self.mass / (self.rho * self.rho)
+        nfs = 0
+        for i in range(self.state.n_fluid):
+            for k in range(self.nbrs.nn[i]):
+                self.cg_p.w[i, k] = c * self.nbrs.F[i, k]
+            self.cg_p.fixed[i] = self.state.fs[i]
+            nfs += self.state.fs[i]
+        return nfs
+
+    @ti.kernel
+    def _viscous_solve_ppe_setup(self, tol: float, max_iter: ti.i32, omega: float, deflate: ti.i32,
+                                 edge: float):
+        """The viscous SSOR solve (serial) on one thread while the other builds the PPE's matrix,
+        compacts it and sets up its deflation: that part does not depend on u**. Taichi 1.7.4's
+        CPU range-for hands out at least 512 iterations per task, so iterations 0 and 512 of a
+        1024-loop run on the two threads (with one thread, one after the other). The two write
+        disjoint fields. The arithmetic is that of the two done in turn, but compiled into another
+        kernel (fast math) the deflation's coarse matrix rounds differently: the PPE's iterates
+        agree with the sequential path's to its tolerance, not to the bit (2 mm collapse: 98.3 /
+        99.5 -> 89.8 / 89.3 ms per step, the deflation set-up hidden behind the viscous solve)."""
+        for b in range(1024):
+            if b == 0:
+                self.cg_u.it_f[None] = self.cg_u._ssor(tol, max_iter)
+            elif b == 512:
+                nfs = self._ppe_matrix()
+                self.n_fs[None] = nfs
+                self.cg_p._compact_rows(0.0, False, omega)
+                K = 0
+                if ti.static(self.cg_p.agg_edge > 0):  # (the deflation's fields exist)
+                    if deflate and nfs > 0:  # a run-time flag: one instance (it holds the whole SSOR solve)
+                        K = self.cg_p._deflation(edge)
+                self.cg_p.coarse_k[None] = K
 
     @ti.kernel
     def _project_mean(self):
@@ -422,11 +463,32 @@ class ISPH:
             self._viscosity(grad_u_corrected)  # the paper: gammadot and mu_eff from u*
         self.bnd.images_copy_scalars()
         visc_it, visc_res = 0, 0.0
+        pre = num.preconditioner
+        if pre == "auto":
+            pre = "deflated" if self.ppe_ssor_estimate > num.deflation_threshold else "ssor"
+        visc_pre = "ssor" if num.preconditioner == "auto" else num.preconditioner
+        # the PPE's matrix set-up overlaps the viscous solve where that is the serial SSOR one
+        overlap = implicit and num.overlap_ppe_setup and visc_pre == "ssor"
+        ppe_kind = None
         if implicit:
             self._assemble_viscous(dt, shift, 1 if num.viscosity_mean == "harmonic" else 0)
-            visc_it, visc_res = self.cg_u.solve(1.0, True, "ssor" if num.preconditioner == "auto" else
-                                                num.preconditioner, num.ssor_omega,
-                                                num.visc_tol, num.visc_max_iter)
+            kind = self.cg_u.prepare(1.0, True, visc_pre, num.ssor_omega)
+            if overlap:
+                deflate = pre == "deflated" and self.cg_p.agg_edge > 0
+                p_kind = PRECONDITIONERS[pre]
+                self._viscous_solve_ppe_setup(num.visc_tol, num.visc_max_iter,
+                                              num.ssor_omega if p_kind >= 2 else 1.0, int(deflate),
+                                              self.cg_p.agg_edge)
+                visc_it, visc_res = int(self.cg_u.it_f[None]), float(self.cg_u.residual[None])
+                self.cg_u.iterations = visc_it
+                ppe_kind = p_kind
+                if deflate:
+                    self.cg_p.coarse = int(self.cg_p.coarse_k[None])
+                    ppe_kind = 3 if self.cg_p.coarse else 2
+                else:
+                    self.cg_p.coarse = 0
+            else:
+                visc_it, visc_res = self.cg_u.iterate(kind, num.visc_tol, num.visc_max_iter)
             self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
             self._take_velocity()
         else:
@@ -434,17 +496,15 @@ class ISPH:
         self.bnd.images_velocity(shift)
         t2 = time.perf_counter()
         # --- 3. pressure Poisson equation and projection --------------------------------------------
-        nfs = self._assemble_ppe(dt, 1 if incremental else 0, num.free_surface_release)
+        nfs = self._assemble_ppe(dt, 1 if incremental else 0, num.free_surface_release, 0 if overlap else 1)
         if nfs == 0:
             self._project_mean()
         t3 = time.perf_counter()
-        pre = num.preconditioner
-        if pre == "auto":
-            pre = "deflated" if self.ppe_ssor_estimate > num.deflation_threshold else "ssor"
         if nfs == 0 and pre == "deflated":
             pre = "ssor"  # a closed domain's PPE is singular (constants): so would its coarse matrix be
-        ppe_it, ppe_res = self.cg_p.solve(0.0, False, pre, num.ssor_omega,
-                                          num.ppe_tol, num.ppe_max_iter)
+        if ppe_kind is None:
+            ppe_kind = self.cg_p.prepare(0.0, False, pre, num.ssor_omega)
+        ppe_it, ppe_res = self.cg_p.iterate(ppe_kind, num.ppe_tol, num.ppe_max_iter)
         self.ppe_ssor_estimate = 2 * ppe_it if self.cg_p.coarse else ppe_it
         self._check_cg("pressure", ppe_it, ppe_res, num.ppe_tol, num.ppe_max_iter)
         t4 = time.perf_counter()
