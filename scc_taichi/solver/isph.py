@@ -115,7 +115,6 @@ class ISPH:
         self.max_a = ti.field(float, shape=())
         self.max_mu = ti.field(float, shape=())
         self.bad = ti.field(ti.i32, shape=())
-        self.n_fs = ti.field(ti.i32, shape=())
         st.load(scene.fluid, scene.velocity, scene.pressure)
         self.t = 0.0
         self.step_count = 0
@@ -301,7 +300,6 @@ class ISPH:
                 self.cg_u.it_f[None] = self.cg_u._ssor(tol, max_iter)
             elif b == 512:
                 nfs = self._ppe_matrix()
-                self.n_fs[None] = nfs
                 self.cg_p._compact_rows(0.0, False, omega)
                 K = 0
                 if ti.static(self.cg_p.agg_edge > 0):  # (the deflation's fields exist)
@@ -474,19 +472,16 @@ class ISPH:
             self._assemble_viscous(dt, shift, 1 if num.viscosity_mean == "harmonic" else 0)
             kind = self.cg_u.prepare(1.0, True, visc_pre, num.ssor_omega)
             if overlap:
-                deflate = pre == "deflated" and self.cg_p.agg_edge > 0
+                deflate = pre == "deflated"
                 p_kind = PRECONDITIONERS[pre]
                 self._viscous_solve_ppe_setup(num.visc_tol, num.visc_max_iter,
                                               num.ssor_omega if p_kind >= 2 else 1.0, int(deflate),
                                               self.cg_p.agg_edge)
                 visc_it, visc_res = int(self.cg_u.it_f[None]), float(self.cg_u.residual[None])
                 self.cg_u.iterations = visc_it
-                ppe_kind = p_kind
-                if deflate:
-                    self.cg_p.coarse = int(self.cg_p.coarse_k[None])
-                    ppe_kind = 3 if self.cg_p.coarse else 2
-                else:
-                    self.cg_p.coarse = 0
+                # the kernel leaves 0 where it did not deflate (not asked, no free surface, not possible)
+                self.cg_p.coarse = int(self.cg_p.coarse_k[None])
+                ppe_kind = 3 if self.cg_p.coarse else min(p_kind, 2)
             else:
                 visc_it, visc_res = self.cg_u.iterate(kind, num.visc_tol, num.visc_max_iter)
             self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
