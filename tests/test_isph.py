@@ -4,12 +4,14 @@ import math
 import numpy as np
 import pytest
 
-from conftest import TABLE1, WATER, make_config
+from conftest import TABLE1, WATER, fresh_taichi, make_config
 from scc_taichi import scenes
 from scc_taichi.solver import ISPH
 
 
 def _sim(cfg, cold=False):
+    """A simulator in a fresh Taichi runtime: an earlier one's fields are no longer readable."""
+    fresh_taichi()
     sc = scenes.build(cfg)
     if cold:
         sc.pressure = None
@@ -131,15 +133,14 @@ def test_deflated_cg_steps_like_ssor_and_auto_switches():
         sim = _sim(cfg, cold=True)  # cold start: the PPE has work to do
         for _ in range(steps):
             sim.step()
-        return sim
-    ref, dfl = run("ssor"), run("deflated")
-    assert dfl.cg_p.coarse > 0 and dfl.cg_u.coarse > 0
-    u_ref = ref.state.u.to_numpy()[: ref.state.n_fluid]
-    u = dfl.state.u.to_numpy()[: dfl.state.n_fluid]
+        return sim, sim.state.u.to_numpy()[: sim.state.n_fluid], (sim.cg_p.coarse, sim.cg_u.coarse)
+    u_ref = run("ssor")[1]
+    _, u, coarse = run("deflated")
+    assert coarse[0] > 0 and coarse[1] > 0
     scale = np.abs(u_ref).max()
     assert scale > 1e-4
     assert np.abs(u - u_ref).max() < 1e-3 * scale
-    auto = run("auto", steps=1)
+    auto = run("auto", steps=1)[0]
     assert auto.cg_p.coarse == 0 and auto.ppe_ssor_estimate == auto.last.ppe_iter  # the first step measures
     auto.ppe_ssor_estimate = 1000
     auto.step()

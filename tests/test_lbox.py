@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import ROOT
+from conftest import ROOT, fresh_taichi
 from scc_taichi import config, scenes
 
 # A reduced box for the tests: 300 mm of concrete in the vertical section, a 450 mm trough and
@@ -137,6 +137,7 @@ def test_passing_ratio_falls_as_the_yield_stress_rises(tmp_path):
     for tau in (20.0, 50.0, 200.0):
         cfg = config.load(ROOT / "configs" / "lbox_coarse.json",
                           SMALL + [f"material.yield_stress={tau}", "scene.bars=0", "run.t_end=3", "run.render=false"])
+        fresh_taichi()  # the second and third runs take the first one's kernels from the offline cache
         res = app.run(cfg, str(tmp_path), log=lambda *a: None)
         assert res.ok, res.summary["message"]
         out[tau] = res.summary
