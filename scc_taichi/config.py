@@ -71,6 +71,10 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
           "the share of its last pressure a free-surface particle keeps as its Dirichlet value for the next "
           "step (0 = p = 0 at once, the paper): a particle that just became one lets its pressure go over "
           "a few steps instead of in one", lo=0.0, hi=0.9),
+        P("free_surface_blend", 0.0, float, "-",
+          "blend the PPE's free-surface rows in over this width in div r below free_surface_div_r and "
+          "over the scan cone's edge (0 = off: p = 0 on a flagged particle, the paper): a particle's "
+          "pressure follows its surroundings instead of jumping when its flag flips", lo=0.0, hi=0.5),
         P("cfl", 0.2, float, "-", "CFL number C in dt = C h_min / max|u|", lo=0.01, hi=1.0, lo_open=True),
         P("cfl_redo", 0.0, float, "-",
           "a step that ends with max|u| dt / h_min above cfl_redo * cfl is taken again with a shorter "

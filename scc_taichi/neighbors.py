@@ -55,6 +55,7 @@ class NeighbourSearch:
         self.gw = ti.Vector.field(2, float, shape=(nf, self.width))
         self.F = ti.field(float, shape=(nf, self.width))
         self.Lc = ti.Matrix.field(2, 2, float, shape=nf)  # kernel-gradient correction (M^T)^-1
+        self.theta = ti.field(float, shape=nf)  # how much a particle is on the surface (blend > 0)
         self.overflow = ti.field(ti.i32, shape=())
         self.outside = ti.field(ti.i32, shape=())
         self.max_nn = ti.field(ti.i32, shape=())
@@ -184,7 +185,7 @@ class NeighbourSearch:
             ti.atomic_max(self.max_nn[None], k)
 
     @ti.kernel
-    def _div_r(self, threshold: float, margin: float):
+    def _div_r(self, threshold: float, margin: float, blend: float):
         """div r = trace M with M = sum_j V (r_j - r_i) (x) gW_ij (M = I in a full support), the
         free-surface flag (div r < threshold and an empty scan cone), and the correction L = (M^T)^-1 that makes gradients exact for linear
         fields (Bonet & Lok 1999); L = I where M is near singular.
@@ -229,16 +230,44 @@ class NeighbourSearch:
                     if r < rad and rji.dot(n) > cos_c * r:
                         surface = 0
             self.st.fs[i] = surface
+            if blend > 0.0:
+                self.theta[i] = self._surface_weight(i, d, threshold, blend)
             det = M.determinant()
             Lc = ti.Matrix.identity(float, 2)
             if det > 0.1:
                 Lc = M.transpose().inverse()
             self.Lc[i] = Lc
 
-    def build(self, fs_threshold: float, fs_margin: float = 0.0):
+    @ti.func
+    def _surface_weight(self, i, d, threshold, blend):
+        """theta in [0, 1], how much particle i is a free-surface particle, continuous in the
+        positions (numerics.free_surface_blend): the flag's two tests with their edges ramped,
+        theta = ramp((threshold - div r) / blend) (1 - occupancy), where a neighbour occupies the
+        scan cone by ramp((cos - (cos 45 - 0.1)) / 0.2) ramp((1.1 R - r) / (0.2 R)) (R = 2 h_0; the
+        largest over the neighbours). A flag flips as a neighbour crosses the cone's edge by a
+        hair; theta moves by as much as the neighbour does."""
+        th = ti.min(ti.max((threshold - d) / blend, 0.0), 1.0)
+        if th > 0.0:
+            gc = ti.Vector([0.0, 0.0])
+            for k in range(self.nn[i]):
+                gc += self.gw[i, k]
+            n = -gc.normalized(1e-12)
+            R = self.scan_radius
+            occ = 0.0
+            for k in range(self.nn[i]):
+                rji = self.st.x[self.nbr[i, k]] - self.st.x[i]
+                r = rji.norm()
+                if r > 0.0:
+                    oc = ti.min(ti.max((rji.dot(n) / r - (0.7071 - 0.1)) / 0.2, 0.0), 1.0) \
+                        * ti.min(ti.max((1.1 * R - r) / (0.2 * R), 0.0), 1.0)
+                    occ = ti.max(occ, oc)
+            th *= 1.0 - occ
+        return th
+
+    def build(self, fs_threshold: float, fs_margin: float = 0.0, blend: float = 0.0):
         """Bin, set levels, fill the table and mark the free surface. Returns (outside, overflow)."""
         outside = self.bin()
         self._levels(1 if self.dynamic_h else 0)
         self._table()
-        self._div_r(fs_threshold, fs_margin)
+        self._div_r(fs_threshold, fs_margin, blend)
         return outside, self.overflow[None]

@@ -22,7 +22,8 @@ def _prepare(sim):
     """Images, neighbours and the PPE coefficients at the initial configuration."""
     sim.bnd.set_time(0.0)
     assert sim.bnd.build() == 0
-    sim.nbrs.build(sim.cfg.numerics.free_surface_div_r)
+    num = sim.cfg.numerics
+    sim.nbrs.build(num.free_surface_div_r, num.free_surface_hysteresis, num.free_surface_blend)
     sim._assemble_ppe(1e-3, 0, 0.0, 1)
 
 
@@ -37,6 +38,40 @@ def _run(sim, t_end, check=None):
 
 
 # ---------------------------------------------------------------------------------- PPE
+def test_blended_free_surface_rows():
+    """numerics.free_surface_blend: a PPE row with surface weight theta in (0, 1) keeps its
+    couplings and gets theta / (1 - theta) times its weight sum added to its diagonal (compacted
+    D_i = sum_k w_ik / (1 - theta)); rows with theta >= 0.999 are Dirichlet, those with theta = 0
+    plain; on a jittered tank some rows lie in between. (The overlapped set-up builds its rows with
+    the same function.)"""
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.06}, dict(TABLE1, mu0_ratio=1000.0),
+                      {"dx": 0.004, "free_surface_blend": 0.3})
+    sim = _sim(cfg)
+    rng = np.random.default_rng(5)
+    x = sim.state.x.to_numpy()
+    nf = sim.state.n_fluid
+    x[:nf] += rng.uniform(-0.12, 0.12, (nf, 2)).astype(np.float32) * 0.004
+    sim.state.x.from_numpy(x)
+    _prepare(sim)
+    theta = sim.nbrs.theta.to_numpy()
+    fixed = sim.cg_p.fixed.to_numpy()
+    np.testing.assert_array_equal(fixed, (theta >= 0.999).astype(np.int32))
+    part = (theta > 0) & (theta < 0.999)
+    assert part.sum() >= 10 and fixed.sum() >= 2
+    sim.cg_p.prepare(0.0, False, "ssor", 1.5)
+    D = sim.cg_p.D.to_numpy().reshape(nf, -1)[:, 0]
+    nn = sim.nbrs.nn.to_numpy()
+    w = sim.cg_p.w.to_numpy()
+    nbr = sim.nbrs.nbr.to_numpy()
+    src = sim.state.src.to_numpy()
+    ws = np.array([w[i, : nn[i]].sum() for i in range(nf)])
+    # a row's own mirror images (p = p_i + cp) leave its diagonal
+    own = np.array([w[i, : nn[i]][src[nbr[i, : nn[i]]] == i].sum() for i in range(nf)])
+    np.testing.assert_allclose(D[part], ws[part] / (1.0 - theta[part]) - own[part], rtol=2e-5)
+    plain = theta == 0
+    np.testing.assert_allclose(D[plain], ws[plain] - own[plain], rtol=2e-5)
+
+
 def test_ppe_operator_is_the_laplacian():
     """(M p)_i = -div((1/rho) grad p)_i: for p = x^2 + y^2 that is -4/rho away from the boundary."""
     cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER, {"dx": 0.004})

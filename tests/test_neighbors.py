@@ -116,3 +116,37 @@ def test_free_surface_flag_keeps_its_last_value_within_the_hysteresis_band():
     st.fs.from_numpy(fs)
     nb.build(thr, 0.0)
     assert st.fs.to_numpy()[i] == 1
+
+
+
+def test_blended_surface_weight_follows_a_particle_into_the_scan_cone():
+    """numerics.free_surface_blend: the surface weight theta is 1 on the outer ring of a lattice
+    block and 0 inside, like the flag; and as a particle comes down onto the middle of the top row
+    from above, the flag of the top particle under it drops 1 -> 0 at once (the particle enters
+    its scan cone), while theta falls in steps no larger than the motion's."""
+    dx = 0.01
+    g = np.stack(np.meshgrid(np.arange(24), np.arange(8), indexing="ij"), -1).reshape(-1, 2)
+    lattice = ((g + 0.5) * dx + 0.1).astype(np.float32)
+    i = int(np.flatnonzero((g[:, 0] == 12) & (g[:, 1] == 7))[0])
+    x = np.vstack([lattice, lattice[i] + [0.0, 4.0 * dx]]).astype(np.float32)  # the visitor, out of reach
+    st = ParticleState(len(x), 8)
+    st.load(x)
+    nb = NeighbourSearch(st, K.KernelTable("quintic", 1.2 * dx, 1.2 * dx), (0.0, 0.5, 0.0, 0.3), 120, 1, False,
+                         dx * dx)
+    ring = (g[:, 0] == 0) | (g[:, 0] == 23) | (g[:, 1] == 0) | (g[:, 1] == 7)
+    nb.build(1.5, 0.0, 0.15)
+    th = nb.theta.to_numpy()[: len(g)]
+    np.testing.assert_array_equal(th[ring], 1.0)
+    np.testing.assert_array_equal(th[~ring], 0.0)
+    thetas, flags = [], []
+    for h in np.linspace(3.2, 1.6, 41) * dx:  # the scan radius is 2 h_0 = 2.4 dx
+        x[-1] = lattice[i] + [0.0, h]
+        st.x.from_numpy(x)
+        nb.build(1.5, 0.0, 0.15)
+        thetas.append(float(nb.theta.to_numpy()[i]))
+        flags.append(int(st.fs.to_numpy()[i]))
+    thetas = np.array(thetas)
+    assert flags[0] == 1 and flags[-1] == 0 and thetas[0] == 1.0 and thetas[-1] == 0.0
+    assert np.abs(np.diff(flags)).max() == 1           # the flag jumps ...
+    assert np.abs(np.diff(thetas)).max() < 0.2         # ... theta does not (0.04 dx per step)
+    assert (np.diff(thetas) <= 1e-6).all()             # and falls steadily as the visitor comes in

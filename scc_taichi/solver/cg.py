@@ -89,6 +89,7 @@ class CG:
         self.t = ti.Vector.field(dim, float, shape=n)
         self.dy = ti.Vector.field(dim, float, shape=n)
         self.fixed = ti.field(ti.i32, shape=n)
+        self.shift = ti.field(float, shape=n)           # added to row i's diagonal (the blended surface)
         self.w = ti.field(float, shape=(n, width))      # assembled by the solver, per neighbour slot
         # compacted rows: lower couplings in [0, n_lo), upper ones in [width - n_up, width)
         self.D = ti.Matrix.field(dim, dim, float, shape=n)
@@ -199,7 +200,7 @@ class CG:
                         if ti.static(self.dim > 1):
                             self.cr[slot] = rule
             if ti.static(not write):
-                D = (d0 + wsum - own) * I
+                D = (d0 + self.shift[i] + wsum - own) * I
                 if ti.static(use_rule and self.dim > 1):
                     if own_rule:
                         for k in range(self.nb.nn[i]):

@@ -98,6 +98,7 @@ class ISPH:
         # fluid's first layer stands dx / 2 off a wall)
         H = float(np.ptp(scene.fluid[:, 1])) + self.dx
         self.repulsion = (5.0 * float(np.linalg.norm(self.g)) * H, 0.5 * self.dx)
+        self.blend = float(num.free_surface_blend)  # compile-time: 0 keeps the paper's Dirichlet rows
         agg = num.deflation_cells * self.dx
         self.cg_p = CG(st, self.nbrs, 1, agg if num.preconditioner in ("deflated", "auto") else 0.0)
         self.cg_u = CG(st, self.nbrs, 2, agg if num.preconditioner == "deflated" else 0.0) \
@@ -252,11 +253,13 @@ class ISPH:
         for i in range(self.state.n_fluid):
             div = 0.0
             b = 0.0
+            ws = 0.0
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
                 w = c * self.nbrs.F[i, k]
                 if ti.static(matrix):
                     self.cg_p.w[i, k] = w
+                    ws += w
                 div -= self.V * (self.state.u[i] - self.state.u[j]).dot(self.nbrs.gw[i, k])
                 if j >= self.state.n_fluid:
                     b += w * self.state.cp[j]
@@ -266,9 +269,11 @@ class ISPH:
                     b += w * self.p_dir[self.state.src[j]]
             self.cg_p.b[i] = ti.Vector([-div / dt + b])
             if ti.static(matrix):
-                self.cg_p.fixed[i] = self.state.fs[i]
+                f, sh = self._blend_row(i, ws)
+                self.cg_p.fixed[i] = f
+                self.cg_p.shift[i] = sh
             self.cg_p.x[i] = ti.Vector([self.state.p[i]])
-            nfs += self.state.fs[i]
+            nfs += self.cg_p.fixed[i]
         return nfs
 
     @ti.func
@@ -278,11 +283,35 @@ class ISPH:
         c = -2.0 * self.mass / (self.rho * self.rho)
         nfs = 0
         for i in range(self.state.n_fluid):
+            ws = 0.0
             for k in range(self.nbrs.nn[i]):
-                self.cg_p.w[i, k] = c * self.nbrs.F[i, k]
-            self.cg_p.fixed[i] = self.state.fs[i]
-            nfs += self.state.fs[i]
+                w = c * self.nbrs.F[i, k]
+                self.cg_p.w[i, k] = w
+                ws += w
+            f, sh = self._blend_row(i, ws)
+            self.cg_p.fixed[i] = f
+            self.cg_p.shift[i] = sh
+            nfs += f
         return nfs
+
+    @ti.func
+    def _blend_row(self, i, ws):
+        """(Dirichlet, diagonal shift) of PPE row i, ws its sum of weights. The paper: Dirichlet
+        (p = 0) on a flagged particle. With numerics.free_surface_blend, the row of a particle with
+        surface weight theta (NeighbourSearch._surface_weight) is sum_k w_ik (p_i - p_k) +
+        theta / (1 - theta) ws p_i = b_i: interior at theta = 0, p_i -> 0 as theta -> 1 (Dirichlet
+        from 0.999), symmetric positive definite in between, so a particle's pressure follows its
+        surroundings instead of jumping by ~rho g dx when its flag flips."""
+        f = self.state.fs[i]
+        sh = 0.0
+        if ti.static(self.blend > 0):
+            th = self.nbrs.theta[i]
+            f = 0
+            if th >= 0.999:
+                f = 1
+            elif th > 0.0:
+                sh = th / (1.0 - th) * ws
+        return f, sh
 
     @ti.kernel
     def _viscous_solve_ppe_setup(self, tol: float, max_iter: ti.i32, omega: float, deflate: ti.i32,
@@ -427,7 +456,7 @@ class ISPH:
         if over:
             raise SolverError(f"mirror-particle buffer full ({st.image_capacity} slots, {over} more needed) "
                               f"at t = {self.t:.4f} s; raise numerics.image_capacity_factor")
-        outside, overflow = self.nbrs.build(num.free_surface_div_r, num.free_surface_hysteresis)
+        outside, overflow = self.nbrs.build(num.free_surface_div_r, num.free_surface_hysteresis, num.free_surface_blend)
         if outside:
             raise SolverError(f"{outside} particle(s) left the domain {self._fmt_bounds()} at t = {self.t:.4f} s"
                               f"{self._where_bad()}")
