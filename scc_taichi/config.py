@@ -407,6 +407,10 @@ def from_dict(raw: Any, source: str = "") -> Config:
     if numerics["dt_min"] >= numerics["dt_max"]:
         raise ConfigError(f"numerics.dt_min: got {numerics['dt_min']:g}; allowed: below numerics.dt_max "
                           f"({numerics['dt_max']:g} s)")
+    if numerics["free_surface_blend"] > 0 and numerics["free_surface_release"] > 0:
+        raise ConfigError(f"numerics.free_surface_blend: got {numerics['free_surface_blend']:g}; allowed: 0 while "
+                          f"numerics.free_surface_release is on ({numerics['free_surface_release']:g}: its Dirichlet "
+                          f"values follow the flag, the blend's rows do not)")
     if st == "slump" and scene["top_diameter"] >= scene["base_diameter"]:
         raise ConfigError(f"scene.top_diameter: got {scene['top_diameter']:g}; allowed: below "
                           f"scene.base_diameter ({scene['base_diameter']:g} m)")
