@@ -219,10 +219,7 @@ class NeighbourSearch:
                 # scan test (after Marrone et al. 2010): a true surface particle has no neighbour
                 # in the 45-degree cone along its outward normal -grad C within 2 h_0; a particle
                 # beside an interior void does.
-                gc = ti.Vector([0.0, 0.0])
-                for k in range(self.nn[i]):
-                    gc += self.gw[i, k]
-                n = -gc.normalized(1e-12)
+                n = self._outward_normal(i)
                 surface = 1
                 for k in range(self.nn[i]):
                     rji = self.st.x[self.nbr[i, k]] - self.st.x[i]
@@ -239,6 +236,14 @@ class NeighbourSearch:
             self.Lc[i] = Lc
 
     @ti.func
+    def _outward_normal(self, i):
+        """-grad C / |grad C| at particle i (C the colour function: sum of its kernel gradients)."""
+        gc = ti.Vector([0.0, 0.0])
+        for k in range(self.nn[i]):
+            gc += self.gw[i, k]
+        return -gc.normalized(1e-12)
+
+    @ti.func
     def _surface_weight(self, i, d, threshold, blend):
         """theta in [0, 1], how much particle i is a free-surface particle, continuous in the
         positions (numerics.free_surface_blend): the flag's two tests with their edges ramped,
@@ -248,10 +253,7 @@ class NeighbourSearch:
         hair; theta moves by as much as the neighbour does."""
         th = ti.min(ti.max((threshold - d) / blend, 0.0), 1.0)
         if th > 0.0:
-            gc = ti.Vector([0.0, 0.0])
-            for k in range(self.nn[i]):
-                gc += self.gw[i, k]
-            n = -gc.normalized(1e-12)
+            n = self._outward_normal(i)
             R = self.scan_radius
             occ = 0.0
             for k in range(self.nn[i]):

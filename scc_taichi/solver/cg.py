@@ -641,11 +641,11 @@ class CG:
             edge *= 2.0
             k = self._aggregate(edge)
         K = k * self.dim
-        full = self._deflation_setup(K)
-        ok = self._factor(K)
+        full = self._deflation_setup(K)  # (at the top level: its loops stay parallel in _deflation_kernel)
         res = 0
-        if K > 0 and full == 0 and ok:
-            res = K
+        if K > 0 and full == 0:
+            if self._factor(K):  # serial: nested, nothing is lost; not on a set-up that failed
+                res = K
         return res
 
     @ti.func

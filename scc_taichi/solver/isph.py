@@ -251,15 +251,13 @@ class ISPH:
             for i in range(self.state.n_fluid):
                 self.p_dir[i] = release * self.state.p[i] if self.state.fs[i] else 0.0
         for i in range(self.state.n_fluid):
+            if ti.static(matrix):
+                self._ppe_row(i, c)
             div = 0.0
             b = 0.0
-            ws = 0.0
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
                 w = c * self.nbrs.F[i, k]
-                if ti.static(matrix):
-                    self.cg_p.w[i, k] = w
-                    ws += w
                 div -= self.V * (self.state.u[i] - self.state.u[j]).dot(self.nbrs.gw[i, k])
                 if j >= self.state.n_fluid:
                     b += w * self.state.cp[j]
@@ -268,10 +266,6 @@ class ISPH:
                 if ti.static(release > 0):
                     b += w * self.p_dir[self.state.src[j]]
             self.cg_p.b[i] = ti.Vector([-div / dt + b])
-            if ti.static(matrix):
-                f, sh = self._blend_row(i, ws)
-                self.cg_p.fixed[i] = f
-                self.cg_p.shift[i] = sh
             self.cg_p.x[i] = ti.Vector([self.state.p[i]])
             nfs += self.cg_p.fixed[i]
         return nfs
@@ -283,16 +277,22 @@ class ISPH:
         c = -2.0 * self.mass / (self.rho * self.rho)
         nfs = 0
         for i in range(self.state.n_fluid):
-            ws = 0.0
-            for k in range(self.nbrs.nn[i]):
-                w = c * self.nbrs.F[i, k]
-                self.cg_p.w[i, k] = w
-                ws += w
-            f, sh = self._blend_row(i, ws)
-            self.cg_p.fixed[i] = f
-            self.cg_p.shift[i] = sh
-            nfs += f
+            nfs += self._ppe_row(i, c)
         return nfs
+
+    @ti.func
+    def _ppe_row(self, i, c):
+        """Row i of the PPE's matrix: its weights w_ik = c F_ik, Dirichlet flag and diagonal shift
+        (_blend_row); returns the flag. One writer for both set-ups (overlapped, sequential)."""
+        ws = 0.0
+        for k in range(self.nbrs.nn[i]):
+            w = c * self.nbrs.F[i, k]
+            self.cg_p.w[i, k] = w
+            ws += w
+        f, sh = self._blend_row(i, ws)
+        self.cg_p.fixed[i] = f
+        self.cg_p.shift[i] = sh
+        return f
 
     @ti.func
     def _blend_row(self, i, ws):
