@@ -424,6 +424,10 @@ class Boundary:
 
     @ti.kernel
     def images_velocity(self, dt: float):
+        self.images_velocity_f(dt)
+
+    @ti.func
+    def images_velocity_f(self, dt):
         """u_k = A u_src + beta + (I - A) dt (g.n) n.
 
         The last term gives the image the wall-normal body-force increment of the current step:
@@ -437,6 +441,10 @@ class Boundary:
 
     @ti.kernel
     def images_copy_scalars(self):
+        self.images_copy_scalars_f()
+
+    @ti.func
+    def images_copy_scalars_f(self):
         """mu_eff, tau and smoothing level of images from their source."""
         ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
@@ -446,6 +454,11 @@ class Boundary:
 
     @ti.kernel
     def images_pressure(self):
+        self.images_pressure_f()
+
+    @ti.func
+    def images_pressure_f(self):
+        """p_k = p_src + cp_k (a func: the end of the step calls it inside its one kernel)."""
         ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
             self.st.p[k] = self.st.p[self.st.src[k]] + self.st.cp[k]

@@ -155,6 +155,10 @@ class ISPH:
     # ================================================================== kernels of the step
     @ti.kernel
     def _body_force(self, dt: float, gx: float, gy: float, incremental: ti.i32):
+        self._body_force_f(dt, gx, gy, incremental)
+
+    @ti.func
+    def _body_force_f(self, dt, gx, gy, incremental):
         """u* = u^n + dt g  (paper)  or  u* = u^n + dt (g - grad p^n / rho)  (incremental)."""
         for i in range(self.state.n_fluid):
             self.state.x_old[i] = self.state.x[i]
@@ -175,6 +179,10 @@ class ISPH:
 
     @ti.kernel
     def _viscosity(self, corrected: ti.i32):
+        self._viscosity_f(corrected)
+
+    @ti.func
+    def _viscosity_f(self, corrected):
         """gammadot and mu_eff from the current velocity; tau for the explicit step. corrected:
         grad u = (sum_j V u_ji (x) gW_ij) Lc_i^T, exact for a linear field where the kernel is cut."""
         for i in range(self.state.n_fluid):
@@ -201,6 +209,29 @@ class ISPH:
 
     @ti.kernel
     def _assemble_viscous(self, dt: float, shift: float, harmonic: ti.template()):
+        self._assemble_viscous_f(dt, shift, harmonic)
+
+    @ti.kernel
+    def _viscous_setup(self, dt: float, gx: float, gy: float, grad_u_corrected: ti.i32, incremental: ti.template(),
+                       corrected: ti.template(), shift: float, harmonic: ti.template(), omega: float):
+        """The implicit SSOR path's set-up of the viscous step in one launch (a launch costs
+        0.04-0.1 ms here): the images' velocity, gammadot and mu_eff from u^n, (incremental: the
+        images' pressure and grad p^n / rho,) u*, the images' velocity and scalars again, the
+        system and its SSOR compaction. Each is a top-level loop of its own, in the order of the
+        separate kernels (ISPH.step's other paths)."""
+        self.bnd.images_velocity_f(0.0)
+        self._viscosity_f(grad_u_corrected)
+        if ti.static(incremental):
+            self.bnd.images_pressure_f()
+            self._pressure_accel_f(0.0, corrected)
+        self._body_force_f(dt, gx, gy, incremental)
+        self.bnd.images_velocity_f(shift)
+        self.bnd.images_copy_scalars_f()
+        self._assemble_viscous_f(dt, shift, harmonic)
+        self.cg_u._compact_rows(1.0, True, omega)
+
+    @ti.func
+    def _assemble_viscous_f(self, dt, shift, harmonic: ti.template()):
         """w_ik = -dt m (mu_i + mu_k) F_ik / rho^2 ; b_i = u*_i + sum_k w_ik (constant part of u_k).
         Initial guess x = u^n + dt a^{n-1}: the velocity the last step's acceleration predicts. At
         mu_0 the system is stiff (dt mu_0 / (rho h^2) ~ 1e5) and u** is close to u^{n+1}, not to u*
@@ -232,13 +263,22 @@ class ISPH:
             self.cg_u.fixed[i] = 0
 
     @ti.kernel
-    def _take_velocity(self):
+    def _velocity_ppe(self, dt: float, shift: float, incremental: ti.template(), release: ti.template(),
+                      matrix: ti.template()) -> ti.i32:
+        """The implicit step's u** = the viscous solution, the images' velocity and the PPE's
+        assembly in one launch; returns the free-surface count."""
         for i in range(self.state.n_fluid):
             self.state.u[i] = self.cg_u.x[i]
+        self.bnd.images_velocity_f(shift)
+        return self._assemble_ppe_f(dt, incremental, release, matrix)
 
     @ti.kernel
     def _assemble_ppe(self, dt: float, incremental: ti.template(), release: ti.template(),
                       matrix: ti.template()) -> ti.i32:
+        return self._assemble_ppe_f(dt, incremental, release, matrix)
+
+    @ti.func
+    def _assemble_ppe_f(self, dt, incremental: ti.template(), release: ti.template(), matrix: ti.template()):
         """Shao-Lo Laplacian: (A p)_i = sum_k w_ik (p_i - p_k), w_ik = -2 m F_ik / rho^2 >= 0, images
         p_k = p_src + cp_k. Solves A p^{n+1} = -div u**/dt (+ A p^n, incremental); the known parts
         go to b: b_i = -div u**_i / dt + sum_k w_ik cp_k (+ (A p^n)_i) (+ sum_k w_ik p_D(src k) over
@@ -349,6 +389,10 @@ class ISPH:
 
     @ti.kernel
     def _take_pressure(self, clamp: ti.i32, release: ti.template()):
+        self._take_pressure_f(clamp, release)
+
+    @ti.func
+    def _take_pressure_f(self, clamp, release: ti.template()):
         for i in range(self.state.n_fluid + self.state.n_img[None]):
             self.p_old[i] = self.state.p[i]
         for i in range(self.state.n_fluid):
@@ -362,6 +406,10 @@ class ISPH:
 
     @ti.kernel
     def _pressure_accel(self, inc: float, corrected: ti.template()):
+        self._pressure_accel_f(inc, corrected)
+
+    @ti.func
+    def _pressure_accel_f(self, inc, corrected: ti.template()):
         """acc_i = (grad q / rho)_i for q = p - inc * p_old, either
         symmetric:  sum_k m (q_i + q_k)/rho^2 gW_ik  (the paper), or
         corrected:  (1/rho) L_i sum_k V (q_k - q_i) gW_ik  (exact for linear q)."""
@@ -381,12 +429,20 @@ class ISPH:
             self.acc[i] = gp
 
     @ti.kernel
-    def _correct(self, dt: float):
+    def _finish(self, dt: float, clamp: ti.i32, release: ti.template(), inc: float, corrected: ti.template(),
+                trapezoid: ti.i32):
+        """The step's end in one launch (~0.1 ms each here): p^{n+1} from the PPE, the images'
+        pressure, the pressure acceleration, u^{n+1} = u** - dt grad p / rho, r^{n+1}. Each is a
+        top-level loop of its own, in that order, as the five kernels were."""
+        self._take_pressure_f(clamp, release)
+        self.bnd.images_pressure_f()
+        self._pressure_accel_f(inc, corrected)
         for i in range(self.state.n_fluid):
             self.state.u[i] -= dt * self.acc[i]
+        self._move_f(dt, trapezoid)
 
-    @ti.kernel
-    def _move(self, dt: float, trapezoid: ti.i32):
+    @ti.func
+    def _move_f(self, dt, trapezoid):
         self.max_u[None] = 0.0
         self.max_a[None] = 0.0
         self.max_mu[None] = 0.0
@@ -473,33 +529,41 @@ class ISPH:
         grad_u_corrected = 1 if num.velocity_gradient == "corrected" else 0
         shift = 0.0 if incremental else dt  # see Boundary.images_velocity
         implicit = self.cg_u is not None
-        if implicit:
-            # mu_eff of the implicit step is lagged: from u^n, the last divergence-free velocity.
-            # (From u* it would see the whole increment dt g as shear against a no-slip wall.)
-            self.bnd.images_velocity(0.0)
-            self._viscosity(grad_u_corrected)
-        if incremental:
-            self.bnd.images_pressure()
-            self._pressure_accel(0.0, corrected)
-        self._body_force(dt, float(self.g[0]), float(self.g[1]), 1 if incremental else 0)
-        if num.wall_model == "repulsive":
-            self.bnd.repulse(dt, *self.repulsion)
-        self.bnd.images_velocity(shift)
-        # --- 2. viscous stress (Cross model) --------------------------------------------------------
-        if not implicit:
-            self._viscosity(grad_u_corrected)  # the paper: gammadot and mu_eff from u*
-        self.bnd.images_copy_scalars()
-        visc_it, visc_res = 0, 0.0
         pre = num.preconditioner
         if pre == "auto":
             pre = "deflated" if self.ppe_ssor_estimate > num.deflation_threshold else "ssor"
         visc_pre = "ssor" if num.preconditioner == "auto" else num.preconditioner
+        harmonic = 1 if num.viscosity_mean == "harmonic" else 0
+        # the default path (implicit, SSOR, mirror walls): one launch to the solve
+        if implicit and num.wall_model != "repulsive" and visc_pre == "ssor":
+            self._viscous_setup(dt, float(self.g[0]), float(self.g[1]), grad_u_corrected, int(incremental), corrected,
+                                shift, harmonic, num.ssor_omega)
+            kind = PRECONDITIONERS["ssor"]
+        else:
+            if implicit:
+                # mu_eff of the implicit step is lagged: from u^n, the last divergence-free velocity.
+                # (From u* it would see the whole increment dt g as shear against a no-slip wall.)
+                self.bnd.images_velocity(0.0)
+                self._viscosity(grad_u_corrected)
+            if incremental:
+                self.bnd.images_pressure()
+                self._pressure_accel(0.0, corrected)
+            self._body_force(dt, float(self.g[0]), float(self.g[1]), 1 if incremental else 0)
+            if num.wall_model == "repulsive":
+                self.bnd.repulse(dt, *self.repulsion)
+            self.bnd.images_velocity(shift)
+            # --- 2. viscous stress (Cross model) ----------------------------------------------------
+            if not implicit:
+                self._viscosity(grad_u_corrected)  # the paper: gammadot and mu_eff from u*
+            self.bnd.images_copy_scalars()
+            if implicit:
+                self._assemble_viscous(dt, shift, harmonic)
+                kind = self.cg_u.prepare(1.0, True, visc_pre, num.ssor_omega)
+        visc_it, visc_res = 0, 0.0
         # the PPE's matrix set-up overlaps the viscous solve where that is the serial SSOR one
         overlap = implicit and num.overlap_ppe_setup and visc_pre == "ssor"
         ppe_kind = None
         if implicit:
-            self._assemble_viscous(dt, shift, 1 if num.viscosity_mean == "harmonic" else 0)
-            kind = self.cg_u.prepare(1.0, True, visc_pre, num.ssor_omega)
             if overlap:
                 deflate = pre == "deflated"
                 p_kind = PRECONDITIONERS[pre]
@@ -514,13 +578,15 @@ class ISPH:
             else:
                 visc_it, visc_res = self.cg_u.iterate(kind, num.visc_tol, num.visc_max_iter)
             self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
-            self._take_velocity()
         else:
             self._explicit_viscous(dt)
-        self.bnd.images_velocity(shift)
         t2 = time.perf_counter()
         # --- 3. pressure Poisson equation and projection --------------------------------------------
-        nfs = self._assemble_ppe(dt, 1 if incremental else 0, num.free_surface_release, 0 if overlap else 1)
+        if implicit:  # u** = the solution, its images, the PPE: one launch
+            nfs = self._velocity_ppe(dt, shift, 1 if incremental else 0, num.free_surface_release, 0 if overlap else 1)
+        else:
+            self.bnd.images_velocity(shift)
+            nfs = self._assemble_ppe(dt, 1 if incremental else 0, num.free_surface_release, 0 if overlap else 1)
         if nfs == 0:
             self._project_mean()
         t3 = time.perf_counter()
@@ -532,12 +598,9 @@ class ISPH:
         self.ppe_ssor_estimate = 2 * ppe_it if self.cg_p.coarse else ppe_it
         self._check_cg("pressure", ppe_it, ppe_res, num.ppe_tol, num.ppe_max_iter)
         t4 = time.perf_counter()
-        self._take_pressure(1 if num.negative_pressure == "clamp" else 0, num.free_surface_release)
-        self.bnd.images_pressure()
-        self._pressure_accel(1.0 if incremental else 0.0, corrected)
-        self._correct(dt)
-        # --- 4. positions -----------------------------------------------------------------------------
-        self._move(dt, 1 if num.position_update == "trapezoid" else 0)
+        # p^{n+1}, u^{n+1} and (4.) the positions
+        self._finish(dt, 1 if num.negative_pressure == "clamp" else 0, num.free_surface_release,
+                     1.0 if incremental else 0.0, corrected, 1 if num.position_update == "trapezoid" else 0)
         # A step whose end velocity breaks the CFL condition by far is taken again with a shorter
         # dt. dt came from the last step's speeds; a particle whose pressure support changes at
         # once (its free-surface flag flips, so p jumps by ~rho g dx) takes a kick of
