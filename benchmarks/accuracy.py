@@ -2,6 +2,7 @@
 
     python -m benchmarks.accuracy                 # every series; benchmarks/results/accuracy.{json,csv,png}
     python -m benchmarks.accuracy --series kernel smoothing
+    python -m benchmarks.accuracy --series resolution --dx 5.6 # one point of a series (the rest kept)
 
 Every point is one run of configs/slump.json (the Table 1 mix) to rest or t_end, in its own
 process (so f32/f64 can differ), frames off, with the settings of its series changed:
@@ -10,7 +11,8 @@ process (so f32/f64 can differ), frames off, with the settings of its series cha
 - at dx = 4 mm, one change each from the default: kernel (cubic, Wendland), fixed smoothing
   length, plain velocity gradient, mu_0/mu_p = 10 and 100 (series mu0_ratio) and 1000 (the default,
   again) and 10,000 (mu0_stiff), the force bound's factor 0.25 (the default, again), 0.5 and 1.0, PPE tolerance 1e-3, 1e-4, 1e-6, the viscous CG's tolerance 1e-5 (the default, again), 1e-4 and
-  1e-3, the free surface's pressure release 0 (the default, again), 0.5 and 0.7, f64,
+  1e-3, the free surface's pressure release 0, 0.5 and 0.7 (with the paper's surface: blend 0), f64,
+  the paper's free surface (free_surface_blend 0 instead of 0.15) at 4, 2.8 and 2 mm (series blend_off),
   dt_max 5, 10 and 50 ms (default 20), CFL 0.2 (the default, again: the reference of this series in the same code), 0.3 and 0.4, and no at-rest stop (60 s: how much the spread still creeps after the default stop);
 - band, band_2.8: the default 2 mm and 2.8 mm runs again with one numerical setting perturbed (PPE
   tolerance 1e-6, dt_max 10 ms, f64): how far single runs scatter at these resolutions;
@@ -49,16 +51,30 @@ SERIES = {
     "mu0_stiff": [(f"mu0/mu_p {r:g}", BASE_DX, [f"material.mu0_ratio={r}"]) for r in (1000.0, 10000.0)],
     "force_factor": [(f"force factor {f:g}", BASE_DX, [f"numerics.force_factor={f}"]) for f in (0.25, 0.5, 1.0)],
     "ppe_tol": [(f"ppe_tol {t:g}", BASE_DX, [f"numerics.ppe_tol={t}"]) for t in (1e-3, 1e-4, 1e-6)],
-    "free_surface_release": [(f"release {r:g}", BASE_DX, [f"numerics.free_surface_release={r}"]) for r in (0.0, 0.5, 0.7)],
+    "free_surface_release": [(f"release {r:g}", BASE_DX, ["numerics.free_surface_blend=0", f"numerics.free_surface_release={r}"])
+                             for r in (0.0, 0.5, 0.7)],
     "visc_tol": [(f"visc_tol {t:g}", BASE_DX, [f"numerics.visc_tol={t}"]) for t in (1e-5, 1e-4, 1e-3)],
     "precision": [("f64", BASE_DX, ["numerics.precision=f64"])],
     "dt_max": [(f"dt_max {d:g} s", BASE_DX, [f"numerics.dt_max={d}"]) for d in (0.005, 0.01, 0.05)],
     "cfl": [(f"CFL {c:g}", BASE_DX, [f"numerics.cfl={c}"]) for c in (0.2, 0.3, 0.4)],
+    "blend_off": [(f"blend 0 (paper's surface), {d:g} mm", d, ["numerics.free_surface_blend=0"]) for d in (4.0, 2.8, 2.0)],
     "rest": [("no rest stop, 60 s", BASE_DX, ["run.t_end=60", "run.stop_at_rest=false"])],
     "viscous": [(f"{v}, mu0/mu_p 10, t = 1 s", 5.6, [f"numerics.viscous={v}", "material.mu0_ratio=10",
                                                      "run.t_end=1.0", "run.stop_at_rest=false"])
                 for v in ("implicit", "explicit")],
 }
+
+
+def _commit() -> str:
+    """The code a row was run with: the short commit, '+' where the working tree differed from it."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "scc_taichi", "configs", "main.py"],
+                               cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        return head + ("+" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def run_one(series, label, dx_mm, extra):
@@ -70,7 +86,8 @@ def run_one(series, label, dx_mm, extra):
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    row = {"series": series, "label": label, "dx_mm": dx_mm, "settings": " ".join(extra), "process_wall_s": wall}
+    row = {"series": series, "label": label, "dx_mm": dx_mm, "settings": " ".join(extra), "process_wall_s": wall,
+           "commit": _commit(), "date": time.strftime("%Y-%m-%d")}
     last = (p.stderr.strip() or p.stdout.strip()).splitlines()[-1:] or [""]
     if p.returncode == 2 and last[0].startswith("error: "):  # refused by the config checks: say why
         row.update(status="refused", message=last[0])
@@ -85,7 +102,7 @@ def run_one(series, label, dx_mm, extra):
     s = json.loads(open(f"{run_dir}/summary.json").read())
     row.update(status=s["status"], message=s["message"][:200], particles=s["particles"], steps=s["steps"],
                t_end_s=s["time_s"], wall_s=s["wall_time_s"], final_spread_m=s["final_spread_m"],
-               analytic_m=s["analytic_spread_2d_m"], err_analytic=s["spread_relative_difference"],
+               analytic_m=s["analytic_spread_2d_m"], err_analytic=s["spread_relative_difference"], t500_s=s["T500_s"],
                ppe_it=s["cg_iterations_per_step"]["pressure"], visc_it=s["cg_iterations_per_step"]["viscous"],
                wall_corrections=s["wall_corrections"], run_dir=run_dir)
     return row
@@ -186,6 +203,7 @@ def plot(rows, path):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--series", nargs="*", default=list(SERIES), choices=list(SERIES))
+    ap.add_argument("--dx", nargs="*", type=float, help="only the points of these resolutions [mm]")
     a = ap.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
     old = {}
@@ -194,6 +212,8 @@ def main(argv=None):
         old = {(r["series"], r["label"]): r for r in json.loads(path_json.read_text()).get("rows", [])}
     for s in a.series:
         for label, dx, extra in SERIES[s]:
+            if a.dx and dx not in a.dx:
+                continue
             r = run_one(s, label, dx, extra)
             old[(s, label)] = r
             print(f"{s:18s} {label:28s} {r['status']:8s} spread {r.get('final_spread_m', float('nan')):.4f} m "
@@ -209,7 +229,7 @@ def main(argv=None):
     conv = convergence(rows)
     pre = presets(rows)
     cols = ["series", "label", "status", "particles", "steps", "t_end_s", "wall_s", "final_spread_m", "err_analytic",
-            "err_finest", "ppe_it", "visc_it", "wall_corrections"]
+            "err_finest", "t500_s", "ppe_it", "visc_it", "wall_corrections"]
     print(table(rows, cols))
     print("convergence:", conv)
     for k, v in pre.items():
