@@ -83,11 +83,12 @@ def run_one(series, label, dx_mm, extra):
     cmd = [sys.executable, str(ROOT / "main.py"), "--config", str(ROOT / "configs" / "slump.json"), "--out", str(OUT)]
     for kv in sets:
         cmd += ["--set", kv]
+    code = _commit()  # before the run: the code it starts with
     t0 = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     row = {"series": series, "label": label, "dx_mm": dx_mm, "settings": " ".join(extra), "process_wall_s": wall,
-           "commit": _commit(), "date": time.strftime("%Y-%m-%d")}
+           "commit": code, "date": time.strftime("%Y-%m-%d")}
     last = (p.stderr.strip() or p.stdout.strip()).splitlines()[-1:] or [""]
     if p.returncode == 2 and last[0].startswith("error: "):  # refused by the config checks: say why
         row.update(status="refused", message=last[0])
