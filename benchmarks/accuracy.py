@@ -3,6 +3,7 @@
     python -m benchmarks.accuracy                 # every series; benchmarks/results/accuracy.{json,csv,png}
     python -m benchmarks.accuracy --series kernel smoothing
     python -m benchmarks.accuracy --series resolution --dx 5.6 # one point of a series (the rest kept)
+    python -m benchmarks.accuracy --series                    # no runs: the table, chart and presets again
 
 Every point is one run of configs/slump.json (the Table 1 mix) to rest or t_end, in its own
 process (so f32/f64 can differ), frames off, with the settings of its series changed:
@@ -184,7 +185,7 @@ def plot(rows, path):
         pts = [r for r in rows if r["series"] == name and r.get("wall_s")]
         if pts:
             ax.scatter([r["wall_s"] for r in pts], [100 * abs(r["err_analytic"]) for r in pts], marker=m, s=55,
-                       label=f"{name} (at {pts[0]['dx_mm']:g} mm)")
+                       label=f"{name} (at {' / '.join(f'{d:g}' for d in sorted({r['dx_mm'] for r in pts}))} mm)")
             for r in pts:
                 ax.annotate(tag(r, r["label"]), (r["wall_s"], 100 * abs(r["err_analytic"])), textcoords="offset points",
                             xytext=(5, -10), fontsize=7)
