@@ -377,6 +377,10 @@ class Boundary:
 
     @ti.kernel
     def repulse(self, dt: float, D: float, r0: float):
+        self.repulse_f(dt, D, r0)
+
+    @ti.func
+    def repulse_f(self, dt, D, r0):
         """The foil of the mirror walls: a Lennard-Jones boundary force (Monaghan 1994) per unit
         mass, f = D ((r0/d)^12 - (r0/d)^4) / d along the wall normal, for a particle at distance
         d < r0 of a wall segment; u += dt f. No images: the kernel is cut at the wall."""
@@ -452,13 +456,9 @@ class Boundary:
             self.st.mu[k] = self.st.mu[s]
             self.st.tau[k] = self.st.tau[s]
 
-    @ti.kernel
-    def images_pressure(self):
-        self.images_pressure_f()
-
     @ti.func
     def images_pressure_f(self):
-        """p_k = p_src + cp_k (a func: the end of the step calls it inside its one kernel)."""
+        """p_k = p_src + cp_k (a func: the step calls it inside its fused kernels)."""
         ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
             self.st.p[k] = self.st.p[self.st.src[k]] + self.st.cp[k]

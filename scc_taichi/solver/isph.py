@@ -153,10 +153,6 @@ class ISPH:
                 "explicit_viscous_dt_bound": self.viscous_bound(self.mu0 if self.tau_y > 0 else self.mu_p)}
 
     # ================================================================== kernels of the step
-    @ti.kernel
-    def _body_force(self, dt: float, gx: float, gy: float, incremental: ti.i32):
-        self._body_force_f(dt, gx, gy, incremental)
-
     @ti.func
     def _body_force_f(self, dt, gx, gy, incremental):
         """u* = u^n + dt g  (paper)  or  u* = u^n + dt (g - grad p^n / rho)  (incremental)."""
@@ -212,23 +208,33 @@ class ISPH:
         self._assemble_viscous_f(dt, shift, harmonic)
 
     @ti.kernel
-    def _viscous_setup(self, dt: float, gx: float, gy: float, grad_u_corrected: ti.i32, incremental: ti.template(),
-                       corrected: ti.template(), shift: float, harmonic: ti.template(), omega: float):
-        """The implicit SSOR path's set-up of the viscous step in one launch (a launch costs
-        0.04-0.1 ms here): the images' velocity, gammadot and mu_eff from u^n, (incremental: the
-        images' pressure and grad p^n / rho,) u*, the images' velocity and scalars again, the
-        system and its SSOR compaction. Each is a top-level loop of its own, in the order of the
-        separate kernels (ISPH.step's other paths)."""
-        self.bnd.images_velocity_f(0.0)
-        self._viscosity_f(grad_u_corrected)
+    def _pre_solve(self, dt: float, gx: float, gy: float, grad_u_corrected: ti.i32, incremental: ti.template(),
+                   corrected: ti.template(), shift: float, implicit: ti.template(), repulsive: ti.template(),
+                   D: float, r0: float, harmonic: ti.template(), compact: ti.template(), omega: float):
+        """Steps 1-2 up to the viscous solve in one launch (a launch costs 0.04-0.1 ms here), each
+        part a top-level loop of its own, in this order: (implicit: the images' velocity, gammadot
+        and mu_eff from u^n, lagged: from u* they would see the whole increment dt g as shear
+        against a no-slip wall;) (incremental: the images' pressure and grad p^n / rho;) u*;
+        (repulsive walls: their force;) the images' velocity; (explicit: gammadot, mu_eff and tau
+        from u*, the paper;) the images' scalars; (implicit: the viscous system, and with
+        ``compact`` its SSOR compaction, which CG.prepare does otherwise)."""
+        if ti.static(implicit):
+            self.bnd.images_velocity_f(0.0)
+            self._viscosity_f(grad_u_corrected)
         if ti.static(incremental):
             self.bnd.images_pressure_f()
             self._pressure_accel_f(0.0, corrected)
         self._body_force_f(dt, gx, gy, incremental)
+        if ti.static(repulsive):
+            self.bnd.repulse_f(dt, D, r0)
         self.bnd.images_velocity_f(shift)
+        if ti.static(not implicit):
+            self._viscosity_f(grad_u_corrected)
         self.bnd.images_copy_scalars_f()
-        self._assemble_viscous_f(dt, shift, harmonic)
-        self.cg_u._compact_rows(1.0, True, omega)
+        if ti.static(implicit):
+            self._assemble_viscous_f(dt, shift, harmonic)
+            if ti.static(compact):
+                self.cg_u._compact_rows(1.0, True, omega)
 
     @ti.func
     def _assemble_viscous_f(self, dt, shift, harmonic: ti.template()):
@@ -263,12 +269,13 @@ class ISPH:
             self.cg_u.fixed[i] = 0
 
     @ti.kernel
-    def _velocity_ppe(self, dt: float, shift: float, incremental: ti.template(), release: ti.template(),
-                      matrix: ti.template()) -> ti.i32:
-        """The implicit step's u** = the viscous solution, the images' velocity and the PPE's
-        assembly in one launch; returns the free-surface count."""
-        for i in range(self.state.n_fluid):
-            self.state.u[i] = self.cg_u.x[i]
+    def _velocity_ppe(self, dt: float, shift: float, implicit: ti.template(), incremental: ti.template(),
+                      release: ti.template(), matrix: ti.template()) -> ti.i32:
+        """u** (implicit: the viscous solution), the images' velocity and the PPE's assembly in one
+        launch; returns the free-surface count."""
+        if ti.static(implicit):
+            for i in range(self.state.n_fluid):
+                self.state.u[i] = self.cg_u.x[i]
         self.bnd.images_velocity_f(shift)
         return self._assemble_ppe_f(dt, incremental, release, matrix)
 
@@ -404,10 +411,6 @@ class ISPH:
                 p = ti.max(p, 0.0)
             self.state.p[i] = p
 
-    @ti.kernel
-    def _pressure_accel(self, inc: float, corrected: ti.template()):
-        self._pressure_accel_f(inc, corrected)
-
     @ti.func
     def _pressure_accel_f(self, inc, corrected: ti.template()):
         """acc_i = (grad q / rho)_i for q = p - inc * p_old, either
@@ -533,32 +536,13 @@ class ISPH:
         if pre == "auto":
             pre = "deflated" if self.ppe_ssor_estimate > num.deflation_threshold else "ssor"
         visc_pre = "ssor" if num.preconditioner == "auto" else num.preconditioner
-        harmonic = 1 if num.viscosity_mean == "harmonic" else 0
-        # the default path (implicit, SSOR, mirror walls): one launch to the solve
-        if implicit and num.wall_model != "repulsive" and visc_pre == "ssor":
-            self._viscous_setup(dt, float(self.g[0]), float(self.g[1]), grad_u_corrected, int(incremental), corrected,
-                                shift, harmonic, num.ssor_omega)
-            kind = PRECONDITIONERS["ssor"]
-        else:
-            if implicit:
-                # mu_eff of the implicit step is lagged: from u^n, the last divergence-free velocity.
-                # (From u* it would see the whole increment dt g as shear against a no-slip wall.)
-                self.bnd.images_velocity(0.0)
-                self._viscosity(grad_u_corrected)
-            if incremental:
-                self.bnd.images_pressure()
-                self._pressure_accel(0.0, corrected)
-            self._body_force(dt, float(self.g[0]), float(self.g[1]), 1 if incremental else 0)
-            if num.wall_model == "repulsive":
-                self.bnd.repulse(dt, *self.repulsion)
-            self.bnd.images_velocity(shift)
-            # --- 2. viscous stress (Cross model) ----------------------------------------------------
-            if not implicit:
-                self._viscosity(grad_u_corrected)  # the paper: gammadot and mu_eff from u*
-            self.bnd.images_copy_scalars()
-            if implicit:
-                self._assemble_viscous(dt, shift, harmonic)
-                kind = self.cg_u.prepare(1.0, True, visc_pre, num.ssor_omega)
+        # --- 2. viscous stress (Cross model): its system, set up in the same launch ----------------
+        self._pre_solve(dt, float(self.g[0]), float(self.g[1]), grad_u_corrected, int(incremental), corrected, shift,
+                        int(implicit), int(num.wall_model == "repulsive"), *self.repulsion,
+                        int(num.viscosity_mean == "harmonic"), int(implicit and visc_pre == "ssor"), num.ssor_omega)
+        if implicit:
+            kind = PRECONDITIONERS["ssor"] if visc_pre == "ssor" else self.cg_u.prepare(1.0, True, visc_pre,
+                                                                                      num.ssor_omega)
         visc_it, visc_res = 0, 0.0
         # the PPE's matrix set-up overlaps the viscous solve where that is the serial SSOR one
         overlap = implicit and num.overlap_ppe_setup and visc_pre == "ssor"
@@ -582,11 +566,8 @@ class ISPH:
             self._explicit_viscous(dt)
         t2 = time.perf_counter()
         # --- 3. pressure Poisson equation and projection --------------------------------------------
-        if implicit:  # u** = the solution, its images, the PPE: one launch
-            nfs = self._velocity_ppe(dt, shift, 1 if incremental else 0, num.free_surface_release, 0 if overlap else 1)
-        else:
-            self.bnd.images_velocity(shift)
-            nfs = self._assemble_ppe(dt, 1 if incremental else 0, num.free_surface_release, 0 if overlap else 1)
+        nfs = self._velocity_ppe(dt, shift, int(implicit), int(incremental), num.free_surface_release,
+                                 0 if overlap else 1)  # u**, its images, the PPE: one launch
         if nfs == 0:
             self._project_mean()
         t3 = time.perf_counter()
