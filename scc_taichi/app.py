@@ -229,6 +229,7 @@ def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | Non
                "stage_seconds": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
                "cg_iterations_per_step": {k: v / max(1, sim.step_count) for k, v in sim.cg_iterations.items()},
                "wall_corrections": sim.wall_corrections, "steps_redone": sim.redos,
+               "viscous_deflation_fallbacks": sim.visc_deflation_fallbacks,
                "steps_by_dt_bound": {k: v for k, v in sim.dt_bounds.items() if v},
                "renderer": renderer.backend if renderer else None}
     summary.update(mets.summary(rows, snap))

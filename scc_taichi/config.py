@@ -132,13 +132,17 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("visc_tol", 1e-5, float, "-", "implicit viscous CG relative residual tolerance", lo=1e-12, hi=0.1),
         P("visc_max_iter", 2000, int, "-", "implicit viscous CG iteration limit", lo=1, hi=100000),
         P("preconditioner", "auto", str, "-", "CG preconditioner: auto (default: the PPE deflated while SSOR "
-          "would need more than deflation_threshold iterations, else SSOR; viscosity SSOR), ssor (Eisenstat "
-          "form), deflated (Jacobi with a coarse aggregate space, both systems), jacobi or none",
-          choices=("auto", "ssor", "deflated", "jacobi", "none")),
+          "would need more than deflation_threshold iterations, else SSOR; the viscous system SSOR deflated "
+          "while SSOR would need more than visc_deflation_threshold, else SSOR), ssor (Eisenstat form), "
+          "deflated (Jacobi with a coarse aggregate space, both systems), ssor_deflated (SSOR with that "
+          "coarse space, both systems), jacobi or none",
+          choices=("auto", "ssor", "deflated", "ssor_deflated", "jacobi", "none")),
         P("deflation_cells", 8.0, float, "dx", "aggregate edge of the deflated CG (at least two kernel supports)",
           lo=1.0, hi=1000.0),
         P("deflation_threshold", 20, int, "iterations", "auto: deflate the PPE while its SSOR iteration count "
           "(estimated as 2x the deflated one) exceeds this", lo=0, hi=100000),
+        P("visc_deflation_threshold", 30, int, "iterations", "auto: SSOR-deflate the viscous system while "
+          "its SSOR iteration count (estimated as 2x the deflated one) exceeds this", lo=0, hi=100000),
         P("ssor_omega", 1.5, float, "-", "SSOR relaxation factor", lo=0.1, hi=1.95),
         P("overlap_ppe_setup", True, bool, "-", "build, compact and deflate the PPE matrix on the second "
           "thread while the viscous SSOR solve runs on the first (the same arithmetic; compiled in another kernel, "

@@ -93,7 +93,7 @@ def test_ppe_operator_is_the_laplacian():
     np.testing.assert_allclose(Mp, -4.0 / 1000.0, rtol=0.02)
 
 
-@pytest.mark.parametrize("preconditioner", ["jacobi", "ssor", "deflated"])
+@pytest.mark.parametrize("preconditioner", ["jacobi", "ssor", "deflated", "ssor_deflated"])
 def test_cg_recovers_manufactured_pressure(preconditioner):
     cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER,
                       {"dx": 0.004, "preconditioner": preconditioner})
@@ -116,9 +116,9 @@ def test_cg_recovers_manufactured_pressure(preconditioner):
     got = cg.x.to_numpy()[:, 0]
     err = np.abs(got - p_exact).max() / np.abs(p_exact).max()
     assert err < 2e-4, err
-    if preconditioner == "deflated":
+    if preconditioner in ("deflated", "ssor_deflated"):
         assert cg.coarse > 0  # the coarse space was built, not the SSOR fallback
-    if preconditioner in ("ssor", "deflated"):
+    if preconditioner in ("ssor", "deflated", "ssor_deflated"):
         sim2 = _sim(make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER, {"dx": 0.004}))
         _prepare(sim2)
         sim2.cg_p.x.from_numpy(p_exact[:, None].astype(np.float32))
@@ -170,20 +170,62 @@ def test_deflated_cg_steps_like_ssor_and_auto_switches():
             sim.step()
         return sim, sim.state.u.to_numpy()[: sim.state.n_fluid], (sim.cg_p.coarse, sim.cg_u.coarse)
     u_ref = run("ssor")[1]
-    _, u, coarse = run("deflated")
-    assert coarse[0] > 0 and coarse[1] > 0
     scale = np.abs(u_ref).max()
     assert scale > 1e-4
-    assert np.abs(u - u_ref).max() < 1e-3 * scale
+    for pre in ("deflated", "ssor_deflated"):
+        _, u, coarse = run(pre)
+        assert coarse[0] > 0 and coarse[1] > 0
+        assert np.abs(u - u_ref).max() < 1e-3 * scale, pre
     auto = run("auto", steps=1)[0]
     assert auto.cg_p.coarse == 0 and auto.ppe_ssor_estimate == auto.last.ppe_iter  # the first step measures
+    assert auto.cg_u.coarse == 0 and auto.visc_ssor_estimate == auto.last.visc_iter
     auto.ppe_ssor_estimate = 1000
     auto.step()
     assert auto.cg_p.coarse > 0 and auto.cg_u.coarse == 0  # deflated PPE; viscosity: SSOR
     assert auto.ppe_ssor_estimate == 2 * auto.last.ppe_iter
     auto.ppe_ssor_estimate = 0
+    auto.visc_ssor_estimate = 1000
     auto.step()
-    assert auto.cg_p.coarse == 0
+    assert auto.cg_p.coarse == 0 and auto.cg_u.coarse > 0  # SSOR PPE; viscosity: SSOR deflated
+    assert auto.visc_ssor_estimate == 2 * auto.last.visc_iter
+    auto.visc_ssor_estimate = 0
+    auto.step()
+    assert auto.cg_u.coarse == 0
+
+
+def test_ssor_deflation_cuts_the_stiff_viscous_iterations():
+    """A creeping layer's viscous system (mu_0 = 1000 mu_p at dt = 20 ms: dt mu_0 / (rho h^2) ~ 1e4,
+    a slow sideways creep over a 1 m x 0.1 m layer on a no-slip floor) keeps SSOR-CG on smooth
+    error that the coarse aggregates hold: SSOR deflated reaches the same solution in fewer
+    iterations (measured 32 / 19 at 1e-4; the 2 mm slump at 60 s: 66 / 23 at 1e-5). The system is
+    the one the step assembles, solved from its own initial guess by each preconditioner. (At
+    1e-5 in f32 the deflated solves stop near 2.5e-5: they test b - M x itself, whose f32 floor
+    in so stiff a system is there; the Eisenstat SSOR tests its split residual.)"""
+    cfg = make_config({"type": "tank", "width": 1.0, "fluid_height": 0.1}, dict(TABLE1, mu0_ratio=1000.0),
+                      {"dx": 0.004, "wall_velocity": "no_slip", "dt_fixed": 0.02, "preconditioner": "ssor_deflated"})
+    sim = _sim(cfg)
+    num = cfg.numerics
+    n = sim.state.n_fluid
+    x = sim.state.x.to_numpy()
+    u = np.zeros((sim.state.n_total, 2), np.float32)  # a slow sideways creep over the whole layer
+    u[:n, 0] = 1e-3 * np.sin(np.pi * x[:n, 0] / 1.0) * x[:n, 1] / 0.1
+    sim.state.u.from_numpy(u)
+    sim.bnd.set_time(sim.t)
+    sim.bnd.build()
+    sim.nbrs.build(num.free_surface_div_r, num.free_surface_hysteresis, num.free_surface_blend)
+    sim._pre_solve(0.02, float(sim.g[0]), float(sim.g[1]), 1, 1, 1, 0.0, 1, 0, *sim.repulsion, 0, 1, num.ssor_omega)
+    cg = sim.cg_u
+    x0 = cg.x.to_numpy()
+    sols, its = {}, {}
+    for pre in ("ssor", "ssor_deflated"):
+        cg.x.from_numpy(x0)
+        its[pre], res = cg.solve(1.0, True, pre, num.ssor_omega, 1e-4, 2000)
+        assert res <= 1e-4
+        sols[pre] = cg.x.to_numpy()
+    assert cg.coarse > 0
+    assert its["ssor"] >= 25 and its["ssor_deflated"] < 0.7 * its["ssor"], its  # measured 32 / 19
+    scale = np.abs(sols["ssor"]).max()
+    assert np.abs(sols["ssor_deflated"] - sols["ssor"]).max() < 1e-2 * scale
 
 
 def test_the_overlapped_ppe_setup_gives_the_sequential_step():

@@ -57,6 +57,15 @@ loop. Preconditioners:
   keeps a singular system (a closed domain's PPE) on SSOR; an aggregate overflow or a pivot that
   is not positive falls back to SSOR.
 
+- ``ssor_deflated``: the same coarse correction around SSOR instead of Jacobi (A-DEF2 with
+  y = P_SSOR^-1 r = (D~ + U)^-1 D~ (D~ + L)^-1 r, one forward and one backward sweep). The
+  creeping slump's viscous system (dt mu_0 / (rho h^2) ~ 1e4-1e5 over a pile ~18 particles deep)
+  leaves SSOR-CG ~50 iterations of smooth error that piecewise-constant aggregates hold: 2 mm,
+  60 s: SSOR (Eisenstat) 66 iterations, Jacobi deflated 48, SSOR deflated 23. Without Eisenstat's
+  trick M q would cost a third sweep; instead M z comes from the sweeps, M y = (D - D~) y +
+  D~ w' - L y with (D~ + U) y = D~ w' (the lower half of a mat-vec), M z = M y - (M Z) mu, and
+  M q = M z + beta M q_old: an iteration streams the couplings 1.5 times (Eisenstat's SSOR 1).
+
 Unknowns are vectors of dimension D (1 for pressure, 2 for velocity): one CG over all D*N values.
 """
 
@@ -66,7 +75,7 @@ import taichi as ti
 
 from ..neighbors import exclusive_scan
 
-PRECONDITIONERS = {"none": 0, "jacobi": 1, "ssor": 2, "deflated": 3}
+PRECONDITIONERS = {"none": 0, "jacobi": 1, "ssor": 2, "deflated": 3, "ssor_deflated": 4}
 KMAX = 400   # coarse unknowns (aggregates x dim) at most: E is factored dense
 NS = 9       # aggregates a row of M Z touches at most (aggregate edge >= 2 supports)
 
@@ -539,21 +548,44 @@ class CG:
         return y
 
     @ti.func
+    def _mz_prolong(self, i):
+        """(M Z mu)_i from the stored rows of M Z."""
+        y = ti.zero(self.x[i])
+        for q in range(self.n_mz[i]):
+            b = self.mz_id[i, q]
+            m = ti.zero(y)
+            for r in ti.static(range(self.dim)):
+                m[r] = ti.cast(self.mu[b * self.dim + r], float)
+            y += self.mz[i, q] @ m
+        return y
+
+    @ti.func
     def _precondition(self, kind: ti.template(), K):
         """z from r: none (kind 0), Jacobi z = D^-1 r (1), or Jacobi with the coarse correction
-        (3: A-DEF2, Tang et al. 2009): z = P^T S r + Q r with S = D^-1, Q = Z E^-1 Z^T,
+        (3: A-DEF2, Tang et al. 2009): z = P^T S r + Q r with S = D^-1 (4: S = P_SSOR^-1, M z to dy), Q = Z E^-1 Z^T,
         P^T = I - Q M, i.e. z = y - Z E^-1 ((M Z)^T y - Z^T r), y = S r. Unlike projecting the
         search directions (Saad et al.'s form, which drifts out of Z^T r = 0 in f32 and diverged
         after ~12 iterations), the coarse correction is recomputed from r at every iteration."""
-        for i in range(self.n):
-            z = self.r[i]
-            if ti.static(kind >= 1):
-                z = self.r[i] / self.dt[i]
-            self.z[i] = z
-        if ti.static(kind == 3):
+        if ti.static(kind == 4):
+            # y = (D~ + U)^-1 D~ (D~ + L)^-1 r in z, D~ (D~ + L)^-1 r kept in t; M y in dy
+            self._forward(self.r, self.t)
+            for i in range(self.n):
+                self.t[i] = self.dt[i] * self.t[i]
+            self._backward(self.t, self.z)
+            for i in range(self.n):
+                self.dy[i] = self.D[i] @ self.z[i] - self.dt[i] * self.z[i] + self.t[i] - self.lower_sum(i, self.z)
+        else:
+            for i in range(self.n):
+                z = self.r[i]
+                if ti.static(kind >= 1):
+                    z = self.r[i] / self.dt[i]
+                self.z[i] = z
+        if ti.static(kind >= 3):
             self._coarse_solve(self.z, K, 1)
             for i in range(self.n):
                 self.z[i] -= self._prolong(i)
+                if ti.static(kind == 4):
+                    self.dy[i] -= self._mz_prolong(i)  # M z = M y - (M Z) mu
 
     @ti.func
     def _recompute_residual(self):
@@ -570,7 +602,7 @@ class CG:
         bnorm, rr, res = self._initial_residual(self.r)
         it = 0
         if res > tol:
-            if ti.static(kind == 3):
+            if ti.static(kind >= 3):
                 # start with Z^T r = 0: x += Z E^-1 Z^T r
                 self._coarse_solve(self.r, K, 0)
                 for i in range(self.n):
@@ -583,12 +615,16 @@ class CG:
                 rz = 0.0
                 for i in range(self.n):
                     self.q[i] = self.z[i]
+                    if ti.static(kind == 4):
+                        self.Aq[i] = self.dy[i]
                     rz += self.r[i].dot(self.z[i])
                 while it < max_iter and res > tol:
                     qAq = 0.0
                     for i in range(self.n):
-                        v = self.apply(i, self.q)
-                        self.Aq[i] = v
+                        v = self.Aq[i]  # kind 4: M q by its recursion
+                        if ti.static(kind != 4):
+                            v = self.apply(i, self.q)
+                            self.Aq[i] = v
                         qAq += self.q[i].dot(v)
                     if qAq <= 0.0:
                         break
@@ -614,6 +650,8 @@ class CG:
                         rz = rz_new
                         for i in range(self.n):
                             self.q[i] = self.z[i] + beta * self.q[i]
+                            if ti.static(kind == 4):
+                                self.Aq[i] = self.dy[i] + beta * self.Aq[i]
                 # the stopping test is on the true residual ||b - M x|| (f32 recursion drifts)
                 res = self._recompute_residual() / bnorm
                 restarts += 1
@@ -699,9 +737,9 @@ class CG:
         kind = PRECONDITIONERS[preconditioner]
         self._compact(d0, use_rule, omega if kind >= 2 else 1.0)
         self.coarse = 0
-        if kind == 3:
+        if kind >= 3:
             self.coarse = self._prepare_deflation()
-            kind = 3 if self.coarse else 2
+            kind = kind if self.coarse else 2
         return kind
 
     def iterate(self, kind: int, tol: float, max_iter: int) -> tuple[int, float]:

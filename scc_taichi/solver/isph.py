@@ -100,12 +100,16 @@ class ISPH:
         self.repulsion = (5.0 * float(np.linalg.norm(self.g)) * H, 0.5 * self.dx)
         self.blend = float(num.free_surface_blend)  # compile-time: 0 keeps the paper's Dirichlet rows
         agg = num.deflation_cells * self.dx
-        self.cg_p = CG(st, self.nbrs, 1, agg if num.preconditioner in ("deflated", "auto") else 0.0)
-        self.cg_u = CG(st, self.nbrs, 2, agg if num.preconditioner == "deflated" else 0.0) \
-            if num.viscous == "implicit" else None
-        # auto: the PPE's expected SSOR iterations (deflated solves take about half: 54 -> 25 at 2 mm);
+        coarse = num.preconditioner in ("deflated", "ssor_deflated", "auto")
+        self.cg_p = CG(st, self.nbrs, 1, agg if coarse else 0.0)
+        self.cg_u = CG(st, self.nbrs, 2, agg if coarse else 0.0) if num.viscous == "implicit" else None
+        # auto: each system's expected SSOR iterations (deflated solves take about half or less: the
+        # PPE 54 -> 25 at 2 mm in the collapse, the viscous system 66 -> 23 in the creeping phase);
         # the first step measures them with SSOR (and compiles no deflation kernel before it)
         self.ppe_ssor_estimate = 0
+        self.visc_ssor_estimate = 0
+        self.visc_deflation_fallbacks = 0  # deflated viscous solves that stalled and were redone with SSOR
+        self._no_visc_deflation_until = 0  # ... after which auto keeps SSOR for a while (step count)
         self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
         self.du = ti.Vector.field(2, float, shape=n_f)    # scratch: velocity increments [m/s]
         self.img_c = ti.Vector.field(2, float, shape=max(1, cap))  # scratch: images' constant velocity parts
@@ -267,6 +271,12 @@ class ISPH:
             self.cg_u.b[i] = b
             self.cg_u.x[i] = self.state.u_old[i] + dt * self.state.a_last[i]
             self.cg_u.fixed[i] = 0
+
+    @ti.kernel
+    def _visc_guess(self, dt: float):
+        """The viscous solve's initial guess again (see _assemble_viscous_f)."""
+        for i in range(self.state.n_fluid):
+            self.cg_u.x[i] = self.state.u_old[i] + dt * self.state.a_last[i]
 
     @ti.kernel
     def _velocity_ppe(self, dt: float, shift: float, implicit: ti.template(), incremental: ti.template(),
@@ -535,21 +545,28 @@ class ISPH:
         pre = num.preconditioner
         if pre == "auto":
             pre = "deflated" if self.ppe_ssor_estimate > num.deflation_threshold else "ssor"
-        visc_pre = "ssor" if num.preconditioner == "auto" else num.preconditioner
+        visc_pre = num.preconditioner
+        if visc_pre == "auto":  # SSOR with the coarse correction while SSOR alone would take long
+            deflate_u = (self.visc_ssor_estimate > num.visc_deflation_threshold
+                         and self.step_count >= self._no_visc_deflation_until)
+            visc_pre = "ssor_deflated" if deflate_u else "ssor"
         # --- 2. viscous stress (Cross model): its system, set up in the same launch ----------------
         self._pre_solve(dt, float(self.g[0]), float(self.g[1]), grad_u_corrected, int(incremental), corrected, shift,
                         int(implicit), int(num.wall_model == "repulsive"), *self.repulsion,
                         int(num.viscosity_mean == "harmonic"), int(implicit and visc_pre == "ssor"), num.ssor_omega)
         if implicit:
-            kind = PRECONDITIONERS["ssor"] if visc_pre == "ssor" else self.cg_u.prepare(1.0, True, visc_pre,
-                                                                                      num.ssor_omega)
+            kind = PRECONDITIONERS["ssor"]
+            if visc_pre == "ssor":
+                self.cg_u.coarse = 0  # compacted by _pre_solve
+            else:
+                kind = self.cg_u.prepare(1.0, True, visc_pre, num.ssor_omega)
         visc_it, visc_res = 0, 0.0
         # the PPE's matrix set-up overlaps the viscous solve where that is the serial SSOR one
         overlap = implicit and num.overlap_ppe_setup and visc_pre == "ssor"
         ppe_kind = None
         if implicit:
             if overlap:
-                deflate = pre == "deflated"
+                deflate = pre in ("deflated", "ssor_deflated")
                 p_kind = PRECONDITIONERS[pre]
                 self._viscous_solve_ppe_setup(num.visc_tol, num.visc_max_iter,
                                               num.ssor_omega if p_kind >= 2 else 1.0, int(deflate),
@@ -558,10 +575,21 @@ class ISPH:
                 self.cg_u.iterations = visc_it
                 # the kernel leaves 0 where it did not deflate (not asked, no free surface, not possible)
                 self.cg_p.coarse = int(self.cg_p.coarse_k[None])
-                ppe_kind = 3 if self.cg_p.coarse else min(p_kind, 2)
+                ppe_kind = p_kind if self.cg_p.coarse else min(p_kind, 2)
             else:
                 visc_it, visc_res = self.cg_u.iterate(kind, num.visc_tol, num.visc_max_iter)
+                if kind == PRECONDITIONERS["ssor_deflated"] and not visc_res <= num.visc_tol:
+                    # the coarse correction can stall (the L-box's first steps: ~3e-3 after 73
+                    # iterations): the same system again with SSOR (the same compaction) from the
+                    # same initial guess, and auto keeps to SSOR for the next 200 steps
+                    self.visc_deflation_fallbacks += 1
+                    self._no_visc_deflation_until = self.step_count + 200
+                    self._visc_guess(dt)
+                    it2, visc_res = self.cg_u.iterate(PRECONDITIONERS["ssor"], num.visc_tol, num.visc_max_iter)
+                    visc_it += it2
+                    self.cg_u.coarse = 0
             self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
+            self.visc_ssor_estimate = 2 * visc_it if self.cg_u.coarse else visc_it
         else:
             self._explicit_viscous(dt)
         t2 = time.perf_counter()
@@ -571,7 +599,7 @@ class ISPH:
         if nfs == 0:
             self._project_mean()
         t3 = time.perf_counter()
-        if nfs == 0 and pre == "deflated":
+        if nfs == 0 and pre in ("deflated", "ssor_deflated"):
             pre = "ssor"  # a closed domain's PPE is singular (constants): so would its coarse matrix be
         if ppe_kind is None:
             ppe_kind = self.cg_p.prepare(0.0, False, pre, num.ssor_omega)
