@@ -599,12 +599,6 @@ class CG:
     # ------------------------------------------------------------------ CG: none / Jacobi / deflated (serial)
     @ti.kernel
     def _solve_pcg(self, kind: ti.template(), tol: float, max_iter: ti.i32, K: ti.i32) -> ti.i32:
-        return self._pcg(kind, tol, max_iter, K)
-
-    @ti.func
-    def _pcg(self, kind: ti.template(), tol, max_iter, K):
-        """The CG with preconditioner ``kind`` (0, 1, 3, 4; serial); returns the iterations, the
-        relative residual goes to ``residual``."""
         bnorm, rr, res = self._initial_residual(self.r)
         it = 0
         if res > tol:

@@ -35,7 +35,6 @@ from ..state import ParticleState
 from .cg import CG, PRECONDITIONERS
 
 
-SSOR_COMPACTED = ("ssor", "ssor_deflated")  # viscous preconditioners compacted in ISPH._pre_solve
 MAX_REDOS = 3  # a step is taken at most this many times more (each with a shorter dt)
 # what set a step's dt (next_dt; 'initial': the first step's, 'redo': a step taken again)
 DT_BOUNDS = ("dt_max", "growth", "wall_clear", "cfl", "cfl_wall", "force", "viscous", "fixed", "initial", "redo")
@@ -373,7 +372,7 @@ class ISPH:
 
     @ti.kernel
     def _viscous_solve_ppe_setup(self, tol: float, max_iter: ti.i32, omega: float, deflate: ti.i32,
-                                 edge: float, visc_kind: ti.template(), visc_edge: float):
+                                 edge: float):
         """The viscous SSOR solve (serial) on one thread while the other builds the PPE's matrix,
         compacts it and sets up its deflation: that part does not depend on u**. Taichi 1.7.4's
         CPU range-for hands out at least 512 iterations per task, so iterations 0 and 512 of a
@@ -384,16 +383,7 @@ class ISPH:
         99.5 -> 89.8 / 89.3 ms per step, the deflation set-up hidden behind the viscous solve)."""
         for b in range(1024):
             if b == 0:
-                if ti.static(visc_kind == 4 and self.cg_u.agg_edge > 0):
-                    # SSOR deflated: its coarse space first (0: not possible, SSOR instead)
-                    Ku = self.cg_u._deflation(visc_edge)
-                    self.cg_u.coarse_k[None] = Ku
-                    if Ku > 0:
-                        self.cg_u.it_f[None] = self.cg_u._pcg(4, tol, max_iter, Ku)
-                    else:
-                        self.cg_u.it_f[None] = self.cg_u._ssor(tol, max_iter)
-                else:
-                    self.cg_u.it_f[None] = self.cg_u._ssor(tol, max_iter)
+                self.cg_u.it_f[None] = self.cg_u._ssor(tol, max_iter)
             elif b == 512:
                 nfs = self._ppe_matrix()
                 self.cg_p._compact_rows(0.0, False, omega)
@@ -563,47 +553,41 @@ class ISPH:
         # --- 2. viscous stress (Cross model): its system, set up in the same launch ----------------
         self._pre_solve(dt, float(self.g[0]), float(self.g[1]), grad_u_corrected, int(incremental), corrected, shift,
                         int(implicit), int(num.wall_model == "repulsive"), *self.repulsion,
-                        int(num.viscosity_mean == "harmonic"), int(implicit and visc_pre in SSOR_COMPACTED),
-                        num.ssor_omega)
-        visc_it, visc_res = 0, 0.0
-        # the PPE's matrix set-up overlaps the viscous solve where that is the serial SSOR one
-        # (deflated or not: the viscous coarse space is set up in the same thread, before it)
-        overlap = implicit and num.overlap_ppe_setup and visc_pre in SSOR_COMPACTED
-        ppe_kind = None
+                        int(num.viscosity_mean == "harmonic"), int(implicit and visc_pre == "ssor"), num.ssor_omega)
         if implicit:
             kind = PRECONDITIONERS["ssor"]
+            if visc_pre == "ssor":
+                self.cg_u.coarse = 0  # compacted by _pre_solve
+            else:
+                kind = self.cg_u.prepare(1.0, True, visc_pre, num.ssor_omega)
+        visc_it, visc_res = 0, 0.0
+        # the PPE's matrix set-up overlaps the viscous solve where that is the serial SSOR one
+        overlap = implicit and num.overlap_ppe_setup and visc_pre == "ssor"
+        ppe_kind = None
+        if implicit:
             if overlap:
                 deflate = pre in ("deflated", "ssor_deflated")
                 p_kind = PRECONDITIONERS[pre]
-                kind = PRECONDITIONERS[visc_pre]
                 self._viscous_solve_ppe_setup(num.visc_tol, num.visc_max_iter,
                                               num.ssor_omega if p_kind >= 2 else 1.0, int(deflate),
-                                              self.cg_p.agg_edge, kind, self.cg_u.agg_edge)
+                                              self.cg_p.agg_edge)
                 visc_it, visc_res = int(self.cg_u.it_f[None]), float(self.cg_u.residual[None])
                 self.cg_u.iterations = visc_it
-                self.cg_u.coarse = int(self.cg_u.coarse_k[None]) if kind == PRECONDITIONERS["ssor_deflated"] else 0
-                if not self.cg_u.coarse:
-                    kind = PRECONDITIONERS["ssor"]
                 # the kernel leaves 0 where it did not deflate (not asked, no free surface, not possible)
                 self.cg_p.coarse = int(self.cg_p.coarse_k[None])
                 ppe_kind = p_kind if self.cg_p.coarse else min(p_kind, 2)
             else:
-                if visc_pre in SSOR_COMPACTED:  # compacted by _pre_solve
-                    self.cg_u.coarse = self.cg_u._prepare_deflation() if visc_pre == "ssor_deflated" else 0
-                    kind = PRECONDITIONERS[visc_pre] if self.cg_u.coarse else PRECONDITIONERS["ssor"]
-                else:
-                    kind = self.cg_u.prepare(1.0, True, visc_pre, num.ssor_omega)
                 visc_it, visc_res = self.cg_u.iterate(kind, num.visc_tol, num.visc_max_iter)
-            if kind == PRECONDITIONERS["ssor_deflated"] and not visc_res <= num.visc_tol:
-                # the coarse correction can stall (the L-box's first steps: ~3e-3 after 73
-                # iterations): the same system again with SSOR (the same compaction) from the
-                # same initial guess, and auto keeps to SSOR for the next 200 steps
-                self.visc_deflation_fallbacks += 1
-                self._no_visc_deflation_until = self.step_count + 200
-                self._visc_guess(dt)
-                it2, visc_res = self.cg_u.iterate(PRECONDITIONERS["ssor"], num.visc_tol, num.visc_max_iter)
-                visc_it += it2
-                self.cg_u.coarse = 0
+                if kind == PRECONDITIONERS["ssor_deflated"] and not visc_res <= num.visc_tol:
+                    # the coarse correction can stall (the L-box's first steps: ~3e-3 after 73
+                    # iterations): the same system again with SSOR (the same compaction) from the
+                    # same initial guess, and auto keeps to SSOR for the next 200 steps
+                    self.visc_deflation_fallbacks += 1
+                    self._no_visc_deflation_until = self.step_count + 200
+                    self._visc_guess(dt)
+                    it2, visc_res = self.cg_u.iterate(PRECONDITIONERS["ssor"], num.visc_tol, num.visc_max_iter)
+                    visc_it += it2
+                    self.cg_u.coarse = 0
             self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
             self.visc_ssor_estimate = 2 * visc_it if self.cg_u.coarse else visc_it
         else:
