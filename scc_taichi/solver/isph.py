@@ -589,7 +589,9 @@ class ISPH:
                     visc_it += it2
                     self.cg_u.coarse = 0
             self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
-            self.visc_ssor_estimate = 2 * visc_it if self.cg_u.coarse else visc_it
+            # (not the first step's count: from rest and a zero initial guess it is no measure of the
+            # flow's; the 2 mm slump's first step takes 94 SSOR iterations, the next ones 11-35)
+            self.visc_ssor_estimate = (2 * visc_it if self.cg_u.coarse else visc_it) if self.step_count else 0
         else:
             self._explicit_viscous(dt)
         t2 = time.perf_counter()
