@@ -178,17 +178,18 @@ def test_deflated_cg_steps_like_ssor_and_auto_switches():
         assert np.abs(u - u_ref).max() < 1e-3 * scale, pre
     auto = run("auto", steps=1)[0]
     assert auto.cg_p.coarse == 0 and auto.ppe_ssor_estimate == auto.last.ppe_iter  # the first step measures
-    assert auto.cg_u.coarse == 0 and auto.visc_ssor_estimate == 0  # the first step's count is no measure
+    assert auto.cg_u.coarse == 0 and auto.visc_ssor_count == 0  # the first step's count is no measure
     auto.ppe_ssor_estimate = 1000
     auto.step()
     assert auto.cg_p.coarse > 0 and auto.cg_u.coarse == 0  # deflated PPE; viscosity: SSOR
     assert auto.ppe_ssor_estimate == 2 * auto.last.ppe_iter
-    assert auto.visc_ssor_estimate == auto.last.visc_iter  # SSOR counts from the second step on
+    assert auto.visc_ssor_count == auto.last.visc_iter  # SSOR counts from the second step on
+    assert auto.visc_ssor_estimate == 0  # the smaller of the last two steps' counts
     auto.ppe_ssor_estimate = 0
     auto.visc_ssor_estimate = 1000
     auto.step()
     assert auto.cg_p.coarse == 0 and auto.cg_u.coarse > 0  # SSOR PPE; viscosity: SSOR deflated
-    assert auto.visc_ssor_estimate == 2 * auto.last.visc_iter
+    assert auto.visc_ssor_count == 2 * auto.last.visc_iter
     auto.visc_ssor_estimate = 0
     auto.step()
     assert auto.cg_u.coarse == 0

@@ -107,7 +107,8 @@ class ISPH:
         # PPE 54 -> 25 at 2 mm in the collapse, the viscous system 66 -> 23 in the creeping phase);
         # the first step measures them with SSOR (and compiles no deflation kernel before it)
         self.ppe_ssor_estimate = 0
-        self.visc_ssor_estimate = 0
+        self.visc_ssor_estimate = 0  # the viscous one: the smaller of the last two steps' counts
+        self.visc_ssor_count = 0     # ... the last step's
         self.visc_deflation_fallbacks = 0  # deflated viscous solves that stalled and were redone with SSOR
         self._no_visc_deflation_until = 0  # ... after which auto keeps SSOR for a while (step count)
         self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
@@ -589,9 +590,13 @@ class ISPH:
                     visc_it += it2
                     self.cg_u.coarse = 0
             self._check_cg("viscous", visc_it, visc_res, num.visc_tol, num.visc_max_iter)
-            # (not the first step's count: from rest and a zero initial guess it is no measure of the
-            # flow's; the 2 mm slump's first step takes 94 SSOR iterations, the next ones 11-35)
-            self.visc_ssor_estimate = (2 * visc_it if self.cg_u.coarse else visc_it) if self.step_count else 0
+            # not the first step's count (from rest and a zero initial guess it is no measure of the
+            # flow's: the 2 mm slump's first step takes 94 SSOR iterations, the next ones 11-35), and
+            # the smaller of two steps' (a single step of the collapse takes up to ~35; the creeping
+            # phase 40-66 step after step): the deflated path's kernels compile only once it pays
+            count = (2 * visc_it if self.cg_u.coarse else visc_it) if self.step_count else 0
+            self.visc_ssor_estimate = min(count, self.visc_ssor_count)
+            self.visc_ssor_count = count
         else:
             self._explicit_viscous(dt)
         t2 = time.perf_counter()
