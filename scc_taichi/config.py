@@ -142,8 +142,8 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("deflation_threshold", 20, int, "iterations", "auto: deflate the PPE while its SSOR iteration count "
           "(estimated as 2x the deflated one) exceeds this", lo=0, hi=100000),
         P("visc_deflation_threshold", 40, int, "iterations", "auto: SSOR-deflate the viscous system while "
-          "its SSOR iteration count (the smaller of the last two steps'; a deflated step's estimated as 2x its "
-          "own) exceeds this", lo=0, hi=100000),
+          "its SSOR iteration count (the smaller of the last two steps'; a deflated step counts 4x its own "
+          "iterations: hysteresis) exceeds this", lo=0, hi=100000),
         P("ssor_omega", 1.5, float, "-", "SSOR relaxation factor", lo=0.1, hi=1.95),
         P("overlap_ppe_setup", True, bool, "-", "build, compact and deflate the PPE matrix on the second "
           "thread while the viscous SSOR solve runs on the first (the same arithmetic; compiled in another kernel, "

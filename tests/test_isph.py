@@ -189,7 +189,7 @@ def test_deflated_cg_steps_like_ssor_and_auto_switches():
     auto.visc_ssor_estimate = 1000
     auto.step()
     assert auto.cg_p.coarse == 0 and auto.cg_u.coarse > 0  # SSOR PPE; viscosity: SSOR deflated
-    assert auto.visc_ssor_count == 2 * auto.last.visc_iter
+    assert auto.visc_ssor_count == 4 * auto.last.visc_iter
     auto.visc_ssor_estimate = 0
     auto.step()
     assert auto.cg_u.coarse == 0

@@ -579,10 +579,12 @@ class ISPH:
                 ppe_kind = p_kind if self.cg_p.coarse else min(p_kind, 2)
             else:
                 visc_it, visc_res = self.cg_u.iterate(kind, num.visc_tol, num.visc_max_iter)
-                if kind == PRECONDITIONERS["ssor_deflated"] and not visc_res <= num.visc_tol:
+                if kind == PRECONDITIONERS["ssor_deflated"] and not visc_res <= 10.0 * num.visc_tol:
                     # the coarse correction can stall (the L-box's first steps: ~3e-3 after 73
                     # iterations): the same system again with SSOR (the same compaction) from the
-                    # same initial guess, and auto keeps to SSOR for the next 200 steps
+                    # same initial guess, and auto keeps to SSOR for the next 200 steps. (Short of
+                    # the tolerance by less, it is f32's floor of b - M x, ~2e-5 in the creeping
+                    # pile, which _check_cg counts as a shortfall, as it does SSOR's.)
                     self.visc_deflation_fallbacks += 1
                     self._no_visc_deflation_until = self.step_count + 200
                     self._visc_guess(dt)
@@ -593,8 +595,10 @@ class ISPH:
             # not the first step's count (from rest and a zero initial guess it is no measure of the
             # flow's: the 2 mm slump's first step takes 94 SSOR iterations, the next ones 11-35), and
             # the smaller of two steps' (a single step of the collapse takes up to ~35; the creeping
-            # phase 40-66 step after step): the deflated path's kernels compile only once it pays
-            count = (2 * visc_it if self.cg_u.coarse else visc_it) if self.step_count else 0
+            # phase 40-66 step after step): the deflated path's kernels compile only once it pays.
+            # A deflated step counts 4x its iterations (SSOR takes 2.3-2.9x as many in the creeping
+            # pile): hysteresis, so that ~21 deflated iterations do not flip it back to SSOR
+            count = (4 * visc_it if self.cg_u.coarse else visc_it) if self.step_count else 0
             self.visc_ssor_estimate = min(count, self.visc_ssor_count)
             self.visc_ssor_count = count
         else:
