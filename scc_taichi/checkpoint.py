@@ -35,7 +35,7 @@ def save(run_dir: Path, sim, loop_state: dict) -> None:
             "wall_corrections": sim.wall_corrections, "redos": sim.redos, "dt_bounds": dict(sim.dt_bounds),
             "dt_bound": sim.dt_bound,
             "ppe_ssor_estimate": sim.ppe_ssor_estimate, "visc_ssor_estimate": sim.visc_ssor_estimate,
-            "visc_ssor_count": sim.visc_ssor_count,
+            "visc_ssor_count": sim.visc_ssor_count, "visc_deflation_blocked_until": sim.visc_deflation_blocked_until,
             "visc_deflation_fallbacks": sim.visc_deflation_fallbacks,
             "loop": loop_state}
     io.write_json(Path(run_dir) / META, meta)
@@ -82,5 +82,6 @@ def restore(sim, arrays: dict, meta: dict) -> None:
     sim.ppe_ssor_estimate = meta.get("ppe_ssor_estimate", 0)
     sim.visc_ssor_estimate = meta.get("visc_ssor_estimate", 0)
     sim.visc_ssor_count = meta.get("visc_ssor_count", 0)
+    sim.visc_deflation_blocked_until = int(meta.get("visc_deflation_blocked_until", 0))
     sim.visc_deflation_fallbacks = int(meta.get("visc_deflation_fallbacks", 0))
     sim.bnd.set_time(sim.t)

@@ -195,6 +195,45 @@ def test_deflated_cg_steps_like_ssor_and_auto_switches():
     assert auto.cg_u.coarse == 0
 
 
+def test_a_stalled_deflated_viscous_solve_is_redone_with_ssor():
+    """A deflated viscous solve that ends far short of its tolerance (here made to: its result
+    reported as 1e-2) is solved again with SSOR from the same initial guess, so the step is the
+    SSOR step; auto then keeps SSOR for 200 steps, and the block survives a checkpoint."""
+    def run(stall):
+        cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, dict(TABLE1, mu0_ratio=1000.0),
+                          {"dx": 0.004, "wall_velocity": "no_slip"})
+        sim = _sim(cfg, cold=True)
+        sim.step()
+        if stall:
+            real = sim.cg_u.iterate
+
+            def stalled(kind, tol, max_iter):
+                it, res = real(kind, tol, max_iter)
+                return (it, 1e-2) if kind == 4 else (it, res)
+            sim.cg_u.iterate = stalled
+            sim.visc_ssor_estimate = 1000  # deflate
+        sim.step()
+        return sim, sim.state.u.to_numpy()[: sim.state.n_fluid]
+    ref, u_ref = run(False)
+    sim, u = run(True)
+    assert ref.visc_deflation_fallbacks == 0 and sim.visc_deflation_fallbacks == 1
+    assert sim.cg_u.coarse == 0 and sim.visc_deflation_blocked_until == sim.step_count - 1 + 200
+    assert np.abs(u - u_ref).max() < 1e-4 * np.abs(u_ref).max()  # the SSOR step
+    sim.visc_ssor_estimate = 1000
+    sim.step()
+    assert sim.cg_u.coarse == 0  # blocked: SSOR
+    from scc_taichi import checkpoint
+    arrays = {k: v for k, v in sim.snapshot().items()}
+    meta = {"particles": sim.state.n_fluid, "t": sim.t, "step": sim.step_count, "dt": sim.dt,
+            "timings": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
+            "wall_corrections": 0, "visc_deflation_blocked_until": sim.visc_deflation_blocked_until,
+            "visc_deflation_fallbacks": sim.visc_deflation_fallbacks}
+    again = _sim(sim.cfg)
+    checkpoint.restore(again, {"x": arrays["x"], "u": arrays["u"], "p": arrays["p"], "pid": arrays["pid"]}, meta)
+    assert again.visc_deflation_blocked_until == sim.visc_deflation_blocked_until
+    assert again.visc_deflation_fallbacks == 1
+
+
 def test_ssor_deflation_cuts_the_stiff_viscous_iterations():
     """A creeping layer's viscous system (mu_0 = 1000 mu_p at dt = 20 ms: dt mu_0 / (rho h^2) ~ 1e4,
     a slow sideways creep over a 1 m x 0.1 m layer on a no-slip floor) keeps SSOR-CG on smooth

@@ -110,7 +110,7 @@ class ISPH:
         self.visc_ssor_estimate = 0  # the viscous one: the smaller of the last two steps' counts
         self.visc_ssor_count = 0     # ... the last step's
         self.visc_deflation_fallbacks = 0  # deflated viscous solves that stalled and were redone with SSOR
-        self._no_visc_deflation_until = 0  # ... after which auto keeps SSOR for a while (step count)
+        self.visc_deflation_blocked_until = 0  # ... after which auto keeps SSOR for a while (step count)
         self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
         self.du = ti.Vector.field(2, float, shape=n_f)    # scratch: velocity increments [m/s]
         self.img_c = ti.Vector.field(2, float, shape=max(1, cap))  # scratch: images' constant velocity parts
@@ -518,6 +518,9 @@ class ISPH:
         dt = self.dt
         bound = self.dt_bound
         t0 = time.perf_counter()
+        # the preconditioners' choice state as the step found it: a retaken step starts from it again
+        choice = (self.ppe_ssor_estimate, self.visc_ssor_estimate, self.visc_ssor_count,
+                  self.visc_deflation_blocked_until, self.visc_deflation_fallbacks)
         # --- 0. images, neighbours, smoothing lengths, free surface at r^n -------------------------
         if self.step_count % num.sort_every == 0:
             self._sort_fluid()
@@ -549,7 +552,7 @@ class ISPH:
         visc_pre = num.preconditioner
         if visc_pre == "auto":  # SSOR with the coarse correction while SSOR alone would take long
             deflate_u = (self.visc_ssor_estimate > num.visc_deflation_threshold
-                         and self.step_count >= self._no_visc_deflation_until)
+                         and self.step_count >= self.visc_deflation_blocked_until)
             visc_pre = "ssor_deflated" if deflate_u else "ssor"
         # --- 2. viscous stress (Cross model): its system, set up in the same launch ----------------
         self._pre_solve(dt, float(self.g[0]), float(self.g[1]), grad_u_corrected, int(incremental), corrected, shift,
@@ -586,7 +589,7 @@ class ISPH:
                     # the tolerance by less, it is f32's floor of b - M x, ~2e-5 in the creeping
                     # pile, which _check_cg counts as a shortfall, as it does SSOR's.)
                     self.visc_deflation_fallbacks += 1
-                    self._no_visc_deflation_until = self.step_count + 200
+                    self.visc_deflation_blocked_until = self.step_count + 200
                     self._visc_guess(dt)
                     it2, visc_res = self.cg_u.iterate(PRECONDITIONERS["ssor"], num.visc_tol, num.visc_max_iter)
                     visc_it += it2
@@ -632,6 +635,8 @@ class ISPH:
         if (num.cfl_redo > 0 and num.dt_fixed == 0 and _redo < MAX_REDOS
                 and courant > num.cfl_redo * num.cfl and not self.bad[None]):
             self._restore()
+            (self.ppe_ssor_estimate, self.visc_ssor_estimate, self.visc_ssor_count,
+             self.visc_deflation_blocked_until, self.visc_deflation_fallbacks) = choice
             self._account((t0, t1, t2, t3, t4, time.perf_counter()), ppe_it, visc_it)  # the work was done
             self.redos += 1
             self.dt = max(dt * math.sqrt(num.cfl / courant), num.dt_min)
