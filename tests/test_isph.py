@@ -195,7 +195,7 @@ def test_deflated_cg_steps_like_ssor_and_auto_switches():
     assert auto.cg_u.coarse == 0
 
 
-def test_a_stalled_deflated_viscous_solve_is_redone_with_ssor():
+def test_a_stalled_deflated_viscous_solve_is_redone_with_ssor(tmp_path):
     """A deflated viscous solve that ends far short of its tolerance (here made to: its result
     reported as 1e-2) is solved again with SSOR from the same initial guess, so the step is the
     SSOR step; auto then keeps SSOR for 200 steps, and the block survives a checkpoint."""
@@ -223,14 +223,11 @@ def test_a_stalled_deflated_viscous_solve_is_redone_with_ssor():
     sim.step()
     assert sim.cg_u.coarse == 0  # blocked: SSOR
     from scc_taichi import checkpoint
-    arrays = {k: v for k, v in sim.snapshot().items()}
-    meta = {"particles": sim.state.n_fluid, "t": sim.t, "step": sim.step_count, "dt": sim.dt,
-            "timings": dict(sim.timings), "cg_shortfalls": dict(sim.cg_shortfalls),
-            "wall_corrections": 0, "visc_deflation_blocked_until": sim.visc_deflation_blocked_until,
-            "visc_deflation_fallbacks": sim.visc_deflation_fallbacks}
+    checkpoint.save(tmp_path, sim, {})
+    blocked = sim.visc_deflation_blocked_until
     again = _sim(sim.cfg)
-    checkpoint.restore(again, {"x": arrays["x"], "u": arrays["u"], "p": arrays["p"], "pid": arrays["pid"]}, meta)
-    assert again.visc_deflation_blocked_until == sim.visc_deflation_blocked_until
+    checkpoint.restore(again, *checkpoint.load(tmp_path))
+    assert again.visc_deflation_blocked_until == blocked
     assert again.visc_deflation_fallbacks == 1
 
 

@@ -538,13 +538,20 @@ class CG:
             self.mu[r] = acc / self.E[r, r]
 
     @ti.func
+    def _mu_of(self, b):
+        """The coarse solution's block of aggregate b, in the fields' precision."""
+        y = ti.zero(self.x[0])
+        for r in ti.static(range(self.dim)):
+            y[r] = ti.cast(self.mu[b * self.dim + r], float)
+        return y
+
+    @ti.func
     def _prolong(self, i):
         """(Z mu)_i."""
         y = ti.zero(self.x[i])
         a = self.agg[i]
         if a >= 0:
-            for r in ti.static(range(self.dim)):
-                y[r] = ti.cast(self.mu[a * self.dim + r], float)
+            y = self._mu_of(a)
         return y
 
     @ti.func
@@ -552,11 +559,7 @@ class CG:
         """(M Z mu)_i from the stored rows of M Z."""
         y = ti.zero(self.x[i])
         for q in range(self.n_mz[i]):
-            b = self.mz_id[i, q]
-            m = ti.zero(y)
-            for r in ti.static(range(self.dim)):
-                m[r] = ti.cast(self.mu[b * self.dim + r], float)
-            y += self.mz[i, q] @ m
+            y += self.mz[i, q] @ self._mu_of(self.mz_id[i, q])
         return y
 
     @ti.func

@@ -270,14 +270,19 @@ class ISPH:
                 if j >= nf:
                     b += w * self.img_c[j - nf]
             self.cg_u.b[i] = b
-            self.cg_u.x[i] = self.state.u_old[i] + dt * self.state.a_last[i]
+            self.cg_u.x[i] = self._visc_guess_f(i, dt)
             self.cg_u.fixed[i] = 0
+
+    @ti.func
+    def _visc_guess_f(self, i, dt):
+        """The viscous solve's initial guess for particle i, u^n + dt a^{n-1} (see _assemble_viscous_f)."""
+        return self.state.u_old[i] + dt * self.state.a_last[i]
 
     @ti.kernel
     def _visc_guess(self, dt: float):
-        """The viscous solve's initial guess again (see _assemble_viscous_f)."""
+        """The viscous solve's initial guess again (a deflated solve that stalled is redone from it)."""
         for i in range(self.state.n_fluid):
-            self.cg_u.x[i] = self.state.u_old[i] + dt * self.state.a_last[i]
+            self.cg_u.x[i] = self._visc_guess_f(i, dt)
 
     @ti.kernel
     def _velocity_ppe(self, dt: float, shift: float, implicit: ti.template(), incremental: ti.template(),
@@ -570,7 +575,7 @@ class ISPH:
         ppe_kind = None
         if implicit:
             if overlap:
-                deflate = pre in ("deflated", "ssor_deflated")
+                deflate = PRECONDITIONERS[pre] >= PRECONDITIONERS["deflated"]  # Jacobi or SSOR deflated
                 p_kind = PRECONDITIONERS[pre]
                 self._viscous_solve_ppe_setup(num.visc_tol, num.visc_max_iter,
                                               num.ssor_omega if p_kind >= 2 else 1.0, int(deflate),
@@ -613,7 +618,7 @@ class ISPH:
         if nfs == 0:
             self._project_mean()
         t3 = time.perf_counter()
-        if nfs == 0 and pre in ("deflated", "ssor_deflated"):
+        if nfs == 0 and PRECONDITIONERS[pre] >= PRECONDITIONERS["deflated"]:
             pre = "ssor"  # a closed domain's PPE is singular (constants): so would its coarse matrix be
         if ppe_kind is None:
             ppe_kind = self.cg_p.prepare(0.0, False, pre, num.ssor_omega)
