@@ -230,6 +230,9 @@ def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | Non
                "cg_iterations_per_step": {k: v / max(1, sim.step_count) for k, v in sim.cg_iterations.items()},
                "wall_corrections": sim.wall_corrections, "steps_redone": sim.redos,
                "viscous_deflation_fallbacks": sim.visc_deflation_fallbacks,
+               # the PPE's CG on two threads (numerics.two_thread_cg): whether it ran so at the end,
+               # and the solves whose barrier waited in vain and were redone serially
+               "two_thread_cg": sim.cg_p.two_threads, "two_thread_cg_failures": sim.cg_p.par_failures,
                "steps_by_dt_bound": {k: v for k, v in sim.dt_bounds.items() if v},
                "renderer": renderer.backend if renderer else None}
     summary.update(mets.summary(rows, snap))

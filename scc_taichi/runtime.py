@@ -24,3 +24,11 @@ def init(arch: str = "cpu", precision: str = "f32", threads: int = 0, debug: boo
     else:
         ti.init(arch=ti.cpu, **kw)
     return ti.lang.impl.current_cfg().arch
+
+
+def cpu_threads() -> int:
+    """Threads of Taichi's CPU thread pool (0 where the backend is not the CPU)."""
+    cfg = ti.lang.impl.current_cfg()
+    if cfg.arch not in (ti.x64, ti.arm64):
+        return 0
+    return int(cfg.cpu_max_num_threads)

@@ -128,6 +128,61 @@ def test_cg_recovers_manufactured_pressure(preconditioner):
         assert it < 0.6 * it_jacobi, (it, it_jacobi)
 
 
+def _manufactured(sim):
+    """b = M p for a smooth pressure that is 0 on the free surface; returns that pressure."""
+    cg = sim.cg_p
+    fs = sim.state.fs.to_numpy().astype(bool)
+    x = sim.state.x.to_numpy()[: cg.n]
+    p_exact = 1000 * 9.81 * (x[fs, 1].mean() - x[:, 1]) * (1.0 + 0.5 * np.sin(np.pi * x[:, 0] / 0.1))
+    p_exact[fs[: cg.n]] = 0.0
+    cg.x.from_numpy(p_exact[:, None].astype(np.float32))
+    cg.apply_to(cg.x, cg.b, 0.0, False)
+    return p_exact
+
+
+def test_two_thread_cg_gives_the_serial_solution():
+    """numerics.two_thread_cg: the Jacobi and deflated CG with the rows split between two threads
+    (spin barriers) reach the serial solve's solution in as many iterations, give or take the
+    partial sums' rounding; the split balances the couplings. In a one-thread pool the first
+    barrier waits in vain: the solve is marked failed, redone serially from its initial guess,
+    and the two-thread path is off from then on."""
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER, {"dx": 0.004})
+    sim = _sim(cfg)
+    assert sim.cg_p.two_threads  # the test machines have two cores
+    _prepare(sim)
+    cg = sim.cg_p
+    p_exact = _manufactured(sim)
+    for pre in ("jacobi", "deflated"):
+        got = {}
+        for two in (False, True):
+            cg.two_threads = two
+            cg.x.fill(0.0)
+            it, res = cg.solve(0.0, False, pre, 1.5, 1e-5, 2000)
+            assert res <= 1e-5 and cg.par_fail[None] == 0
+            got[two] = (it, cg.x.to_numpy()[:, 0])
+        assert abs(got[True][0] - got[False][0]) <= 3, (pre, got[True][0], got[False][0])
+        scale = np.abs(p_exact).max()
+        assert np.abs(got[True][1] - got[False][1]).max() < 2e-4 * scale, pre
+        assert np.abs(got[True][1] - p_exact).max() < 2e-4 * scale, pre
+    assert 0.3 * cg.n < cg.split[None] < 0.7 * cg.n and cg.par_failures == 0
+    # one thread: the solve fails over to the serial one (and says so)
+    from scc_taichi import runtime
+    runtime.init("cpu", "f32", threads=1)
+    sim = ISPH(cfg, scenes.build(cfg))
+    assert not sim.cg_p.two_threads  # not chosen with one thread
+    _prepare(sim)
+    cg = sim.cg_p
+    _manufactured(sim)
+    cg.x.fill(0.0)
+    it_serial, _ = cg.solve(0.0, False, "deflated", 1.5, 1e-5, 2000)
+    x_serial = cg.x.to_numpy()[:, 0]
+    cg.two_threads, cg.spin_limit[None] = True, 100_000  # forced
+    cg.x.fill(0.0)
+    it, res = cg.solve(0.0, False, "deflated", 1.5, 1e-5, 2000)
+    assert cg.par_failures == 1 and not cg.two_threads and res <= 1e-5
+    assert it == it_serial and np.array_equal(cg.x.to_numpy()[:, 0], x_serial)  # the serial solve from x0
+
+
 def test_free_surface_release_holds_the_dirichlet_value():
     """numerics.free_surface_release = f: a free-surface particle's Dirichlet value is f p^n, not 0.
     A still tank whose surface particles carry 100 Pa: with f = 0.5 they hold 50 Pa and, the PPE

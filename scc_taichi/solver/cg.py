@@ -78,6 +78,7 @@ from ..neighbors import exclusive_scan
 PRECONDITIONERS = {"none": 0, "jacobi": 1, "ssor": 2, "deflated": 3, "ssor_deflated": 4}
 KMAX = 400   # coarse unknowns (aggregates x dim) at most: E is factored dense
 NS = 9       # aggregates a row of M Z touches at most (aggregate edge >= 2 supports)
+SPIN_LIMIT = 50_000_000  # a two-thread solve's barrier waits at most this many polls (~1-2 s)
 
 
 @ti.data_oriented
@@ -148,6 +149,18 @@ class CG:
             self.E = ti.field(ti.f64, shape=(KMAX, KMAX))   # E, then its LU factors in place
             self.ec = ti.field(ti.f64, shape=KMAX)
             self.mu = ti.field(ti.f64, shape=KMAX)
+            self.ec2 = ti.field(ti.f64, shape=(2, KMAX))  # the two threads' parts of ec (two_threads)
+        # the two-thread solve (see _solve_pcg2): a spin barrier's counter, partial sums, the row
+        # split, x at the solve's start (a failed solve is redone from it) and the failure flag
+        self.two_threads = False
+        self.bar = ti.field(ti.i32, shape=())
+        self.part = ti.field(float, shape=(2, 2))
+        self.split = ti.field(ti.i32, shape=())
+        self.x0 = ti.Vector.field(dim, float, shape=n)
+        self.par_fail = ti.field(ti.i32, shape=())
+        self.spin_limit = ti.field(ti.i32, shape=())
+        self.spin_limit[None] = SPIN_LIMIT
+        self.par_failures = 0  # two-thread solves that failed and were redone serially
 
     # ------------------------------------------------------------------ compaction (parallel)
     @ti.func
@@ -525,6 +538,11 @@ class CG:
                         self.ec[a * self.dim + r] -= ti.cast(self.r[j][r], ti.f64)
                     else:
                         self.ec[a * self.dim + r] += ti.cast(v[j][r], ti.f64)
+        self._coarse_tri(K)
+
+    @ti.func
+    def _coarse_tri(self, K):
+        """mu = E^-1 ec from E's LU factors."""
         for r in range(K):  # L y = c (unit lower triangle; y in mu)
             acc = self.ec[r]
             for c in range(r):
@@ -661,6 +679,188 @@ class CG:
         self.residual[None] = res
         return it
 
+    # ------------------------------------------------------------------ CG: Jacobi / deflated on two threads
+    @ti.func
+    def _barrier(self, gen):
+        """The two threads of _solve_pcg2 wait here for each other (a spin on an atomic counter);
+        gen: the barriers passed so far; returns gen + 1. A wait longer than ``spin_limit`` polls
+        (the other thread never came: one thread only) marks the solve failed and stops waiting."""
+        g = gen + 1
+        ti.atomic_add(self.bar[None], 1)
+        spins = 0
+        while ti.atomic_add(self.bar[None], 0) < 2 * g and ti.atomic_add(self.par_fail[None], 0) == 0:
+            spins += 1
+            if spins > self.spin_limit[None]:
+                ti.atomic_max(self.par_fail[None], 1)
+        return g
+
+    @ti.func
+    def _reduce(self, tid, gen, v):
+        """The sum of both threads' v (each thread gets the same value, summed in the same order,
+        so both take the same branches); returns (gen + 1, the sum). Consecutive reductions use
+        alternate slots: a slot is written again only after a barrier both threads have passed
+        since reading it."""
+        self.part[gen % 2, tid] = v
+        g = self._barrier(gen)
+        return g, self.part[gen % 2, 0] + self.part[gen % 2, 1]
+
+    @ti.func
+    def _coarse_solve2(self, tid, gen, v: ti.template(), K, mode: ti.template(), lo, hi):
+        """_coarse_solve on two threads: each sums its rows' part of c into ec2, thread 0 adds
+        the parts and solves; returns gen."""
+        for r in range(K):
+            self.ec2[tid, r] = ti.cast(0.0, ti.f64)
+        for j in range(lo, hi):
+            if ti.static(mode == 1):
+                for q in range(self.n_mz[j]):
+                    y = self.mz[j, q].transpose() @ v[j]
+                    b = self.mz_id[j, q]
+                    for r in ti.static(range(self.dim)):
+                        self.ec2[tid, b * self.dim + r] += ti.cast(y[r], ti.f64)
+            a = self.agg[j]
+            if a >= 0:
+                for r in ti.static(range(self.dim)):
+                    if ti.static(mode == 1):
+                        self.ec2[tid, a * self.dim + r] -= ti.cast(self.r[j][r], ti.f64)
+                    else:
+                        self.ec2[tid, a * self.dim + r] += ti.cast(v[j][r], ti.f64)
+        g = self._barrier(gen)
+        if tid == 0:
+            for r in range(K):
+                self.ec[r] = self.ec2[0, r] + self.ec2[1, r]
+            self._coarse_tri(K)
+        return self._barrier(g)
+
+    @ti.func
+    def _pcg_thread(self, tid, kind: ti.template(), tol, max_iter, K):
+        """Thread tid's part of _solve_pcg2: the rows [lo, hi); the same steps as _solve_pcg."""
+        lo, hi = 0, self.split[None]
+        if tid == 1:
+            lo, hi = self.split[None], self.n
+        gen = 0
+        for i in range(lo, hi):
+            if self.fixed[i]:
+                self.x[i] = ti.zero(self.x[i])
+                self.b[i] = ti.zero(self.b[i])
+            self.x0[i] = self.x[i]
+        gen = self._barrier(gen)
+        bb = 0.0
+        rr = 0.0
+        for i in range(lo, hi):
+            self.r[i] = self.b[i] - self.apply(i, self.x)
+            bb += self.b[i].norm_sqr()
+            rr += self.r[i].norm_sqr()
+        gen, bb = self._reduce(tid, gen, bb)
+        gen, rr = self._reduce(tid, gen, rr)
+        bnorm = ti.sqrt(bb)
+        res = 0.0
+        if bnorm > 0.0:
+            res = ti.sqrt(rr) / bnorm
+        it = 0
+        if res > tol:
+            if ti.static(kind >= 3):
+                gen = self._coarse_solve2(tid, gen, self.r, K, 0, lo, hi)
+                for i in range(lo, hi):
+                    self.x[i] += self._prolong(i)
+                gen = self._barrier(gen)
+                rr = 0.0
+                for i in range(lo, hi):
+                    self.r[i] = self.b[i] - self.apply(i, self.x)
+                    rr += self.r[i].norm_sqr()
+                gen, rr = self._reduce(tid, gen, rr)
+                res = ti.sqrt(rr) / bnorm
+            restarts = 0
+            while it < max_iter and res > tol and restarts < 4:
+                gen = self._precondition2(tid, gen, kind, K, lo, hi)
+                rz = 0.0
+                for i in range(lo, hi):
+                    self.q[i] = self.z[i]
+                    rz += self.r[i].dot(self.z[i])
+                gen, rz = self._reduce(tid, gen, rz)  # (also: q complete before M q)
+                while it < max_iter and res > tol:
+                    qAq = 0.0
+                    for i in range(lo, hi):
+                        v = self.apply(i, self.q)
+                        self.Aq[i] = v
+                        qAq += self.q[i].dot(v)
+                    gen, qAq = self._reduce(tid, gen, qAq)
+                    if qAq <= 0.0:
+                        break
+                    a = rz / qAq
+                    rr = 0.0
+                    for i in range(lo, hi):
+                        self.x[i] += a * self.q[i]
+                        self.r[i] -= a * self.Aq[i]
+                        rr += self.r[i].norm_sqr()
+                    gen, rr = self._reduce(tid, gen, rr)
+                    res = ti.sqrt(rr) / bnorm
+                    it += 1
+                    if res > tol:
+                        gen = self._precondition2(tid, gen, kind, K, lo, hi)
+                        rz_new = 0.0
+                        zAq = 0.0
+                        for i in range(lo, hi):
+                            rz_new += self.r[i].dot(self.z[i])
+                            zAq += self.z[i].dot(self.Aq[i])
+                        gen, rz_new = self._reduce(tid, gen, rz_new)
+                        gen, zAq = self._reduce(tid, gen, zAq)
+                        beta = -a * zAq / rz  # Polak-Ribiere, as in _solve_pcg
+                        rz = rz_new
+                        for i in range(lo, hi):
+                            self.q[i] = self.z[i] + beta * self.q[i]
+                        gen = self._barrier(gen)  # q complete before M q
+                gen = self._barrier(gen)  # x complete before the true residual
+                rr = 0.0
+                for i in range(lo, hi):
+                    self.r[i] = self.b[i] - self.apply(i, self.x)
+                    rr += self.r[i].norm_sqr()
+                gen, rr = self._reduce(tid, gen, rr)
+                res = ti.sqrt(rr) / bnorm
+                restarts += 1
+        if tid == 0:
+            self.residual[None] = res
+            self.it_f[None] = it
+
+    @ti.func
+    def _precondition2(self, tid, gen, kind: ti.template(), K, lo, hi):
+        """_precondition (kinds 1 and 3) on thread tid's rows; returns gen (z complete)."""
+        for i in range(lo, hi):
+            self.z[i] = self.r[i] / self.dt[i]
+        g = gen
+        if ti.static(kind >= 3):  # (each thread's part of c reads its own rows only)
+            g = self._coarse_solve2(tid, g, self.z, K, 1, lo, hi)
+            for i in range(lo, hi):
+                self.z[i] -= self._prolong(i)
+        return g
+
+    @ti.kernel
+    def _solve_pcg2(self, kind: ti.template(), tol: float, max_iter: ti.i32, K: ti.i32):
+        """_solve_pcg (Jacobi or deflated) with the rows split between two threads, which meet
+        at a spin barrier after each step that reads the other half (a mat-vec) and for each sum.
+        Taichi 1.7.4's CPU range-for hands out at least 512 iterations per task, so iterations 0
+        and 512 of the 1024-loop run on the two threads of the pool. The split balances the
+        couplings. Reductions add the two halves' partial sums: the iterates agree with the
+        serial solve's to rounding, not to the bit. The caller checks ``par_fail``."""
+        self.bar[None] = 0
+        self.par_fail[None] = 0
+        tot = (self.lo_ptr[self.n] - self.lo_ptr[0]) + (self.up_ptr[self.n] - self.up_ptr[0])
+        a, b = 0, self.n
+        while a < b:  # the first row whose couplings before it reach half of all
+            m = (a + b) // 2
+            if 2 * ((self.lo_ptr[m] - self.lo_ptr[0]) + (self.up_ptr[m] - self.up_ptr[0])) >= tot:
+                b = m
+            else:
+                a = m + 1
+        self.split[None] = a
+        for t in range(1024):
+            if t == 0 or t == 512:
+                self._pcg_thread(t // 512, kind, tol, max_iter, K)
+
+    @ti.kernel
+    def _restore_x0(self):
+        for i in range(self.n):
+            self.x[i] = self.x0[i]
+
     def _prepare_deflation(self) -> int:
         """Aggregates, Z^T M, E and E^-1; returns the coarse unknowns (0: deflation not possible)."""
         if self.agg_edge <= 0:
@@ -749,6 +949,14 @@ class CG:
         """The CG on the compacted M (see prepare) from the current x."""
         if kind == 2:
             it = self._solve_ssor(tol, max_iter)
+        elif self.two_threads and kind in (1, 3):
+            self._solve_pcg2(kind, tol, max_iter, self.coarse)
+            it = int(self.it_f[None])
+            if self.par_fail[None]:  # a barrier waited in vain (one thread only): serially, from x0
+                self.par_failures += 1
+                self.two_threads = False
+                self._restore_x0()
+                it = self._solve_pcg(kind, tol, max_iter, self.coarse)
         else:
             it = self._solve_pcg(kind, tol, max_iter, self.coarse)
         self.iterations = it

@@ -28,6 +28,7 @@ import numpy as np
 import taichi as ti
 
 from .. import kernels as K
+from .. import runtime
 from ..boundary import Boundary, image_capacity
 from ..neighbors import NeighbourSearch
 from ..rheology import cross, shear_rate
@@ -103,6 +104,7 @@ class ISPH:
         coarse = num.preconditioner in ("deflated", "ssor_deflated", "auto")
         self.cg_p = CG(st, self.nbrs, 1, agg if coarse else 0.0)
         self.cg_u = CG(st, self.nbrs, 2, agg if coarse else 0.0) if num.viscous == "implicit" else None
+        self.cg_p.two_threads = bool(num.two_thread_cg) and runtime.cpu_threads() >= 2
         # auto: each system's expected SSOR iterations (deflated solves take about half or less: the
         # PPE 54 -> 25 at 2 mm in the collapse, the viscous system 66 -> 23 in the creeping phase);
         # the first step measures them with SSOR (and compiles no deflation kernel before it)
