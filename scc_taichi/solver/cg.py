@@ -762,13 +762,7 @@ class CG:
                 gen = self._coarse_solve2(tid, gen, self.r, K, 0, lo, hi)
                 for i in range(lo, hi):
                     self.x[i] += self._prolong(i)
-                gen = self._barrier(gen)
-                rr = 0.0
-                for i in range(lo, hi):
-                    self.r[i] = self.b[i] - self.apply(i, self.x)
-                    rr += self.r[i].norm_sqr()
-                gen, rr = self._reduce(tid, gen, rr)
-                res = ti.sqrt(rr) / bnorm
+                gen, res = self._true_residual2(tid, gen, lo, hi, bnorm)
             restarts = 0
             while it < max_iter and res > tol and restarts < 4:
                 gen = self._precondition2(tid, gen, kind, K, lo, hi)
@@ -809,17 +803,22 @@ class CG:
                         for i in range(lo, hi):
                             self.q[i] = self.z[i] + beta * self.q[i]
                         gen = self._barrier(gen)  # q complete before M q
-                gen = self._barrier(gen)  # x complete before the true residual
-                rr = 0.0
-                for i in range(lo, hi):
-                    self.r[i] = self.b[i] - self.apply(i, self.x)
-                    rr += self.r[i].norm_sqr()
-                gen, rr = self._reduce(tid, gen, rr)
-                res = ti.sqrt(rr) / bnorm
+                gen, res = self._true_residual2(tid, gen, lo, hi, bnorm)
                 restarts += 1
         if tid == 0:
             self.residual[None] = res
             self.it_f[None] = it
+
+    @ti.func
+    def _true_residual2(self, tid, gen, lo, hi, bnorm):
+        """r = b - M x on thread tid's rows once x is complete; returns (gen, ||r|| / ||b||)."""
+        g = self._barrier(gen)  # x complete before M x
+        rr = 0.0
+        for i in range(lo, hi):
+            self.r[i] = self.b[i] - self.apply(i, self.x)
+            rr += self.r[i].norm_sqr()
+        g, rr = self._reduce(tid, g, rr)
+        return g, ti.sqrt(rr) / bnorm
 
     @ti.func
     def _precondition2(self, tid, gen, kind: ti.template(), K, lo, hi):
