@@ -326,7 +326,7 @@ def test_the_overlapped_ppe_setup_gives_the_sequential_step():
     thread during the viscous solve give the step the sequential path takes, within the CG
     tolerance (the same arithmetic compiled into another kernel rounds differently: fast math),
     with the SSOR PPE (first step) and the deflated one. A branch that left the matrix of the last
-    step, or no compaction, would be off by far more."""
+    step, or no compaction, would be off by far more; the step counts the passes that overlapped."""
     def run(overlap):
         cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, dict(TABLE1, mu0_ratio=1000.0),
                           {"dx": 0.004, "wall_velocity": "no_slip", "overlap_ppe_setup": overlap})
@@ -339,6 +339,7 @@ def test_the_overlapped_ppe_setup_gives_the_sequential_step():
             sim.step()
             out.append((sim.state.u.to_numpy()[: sim.state.n_fluid], sim.state.p.to_numpy()[: sim.state.n_fluid],
                         sim.cg_p.coarse, sim.last.visc_iter))
+        assert sim.overlapped == (sim.step_count + sim.redos if overlap else 0)  # the path asked for ran
         return out
     seq, ovl = run(False), run(True)
     assert seq[0][2] == ovl[0][2] == 0

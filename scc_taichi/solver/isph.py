@@ -132,6 +132,7 @@ class ISPH:
         self.cg_iterations = {"pressure": 0, "viscous": 0}  # summed over the run's steps
         self.wall_corrections = 0  # particles put back by Boundary.keep_out (should stay 0)
         self.redos = 0  # steps taken again with a shorter dt (see step)
+        self.overlapped = 0  # step passes whose PPE set-up ran beside the viscous solve
         self.dt_bounds = dict.fromkeys(DT_BOUNDS, 0)  # steps taken, by the bound that set their dt
         self.dt_bound = "fixed" if num.dt_fixed > 0 else "initial"  # ... of the next step
         self.timings = {k: 0.0 for k in STAGES}
@@ -579,6 +580,7 @@ class ISPH:
             if overlap:
                 deflate = PRECONDITIONERS[pre] >= PRECONDITIONERS["deflated"]  # Jacobi or SSOR deflated
                 p_kind = PRECONDITIONERS[pre]
+                self.overlapped += 1
                 self._viscous_solve_ppe_setup(num.visc_tol, num.visc_max_iter,
                                               num.ssor_omega if p_kind >= 2 else 1.0, int(deflate),
                                               self.cg_p.agg_edge)
