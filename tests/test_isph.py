@@ -151,6 +151,7 @@ def test_two_thread_cg_gives_the_serial_solution():
     assert sim.cg_p.two_threads  # the test machines have two cores
     _prepare(sim)
     cg = sim.cg_p
+    cg.adaptive = False  # each mode as asked (not by its timing)
     p_exact = _manufactured(sim)
     for pre in ("jacobi", "deflated"):
         got = {}
@@ -176,11 +177,40 @@ def test_two_thread_cg_gives_the_serial_solution():
     cg.x.fill(0.0)
     it_serial, _ = cg.solve(0.0, False, "deflated", 1.5, 1e-5, 2000)
     x_serial = cg.x.to_numpy()[:, 0]
-    cg.two_threads, cg.spin_limit[None] = True, 100_000  # forced
+    cg.two_threads, cg.adaptive, cg.spin_limit[None] = True, False, 100_000  # forced
     cg.x.fill(0.0)
     it, res = cg.solve(0.0, False, "deflated", 1.5, 1e-5, 2000)
     assert cg.par_failures == 1 and not cg.two_threads and res <= 1e-5
     assert it == it_serial and np.array_equal(cg.x.to_numpy()[:, 0], x_serial)  # the serial solve from x0
+
+
+def test_two_thread_cg_is_kept_only_while_it_is_faster():
+    """The two-thread solve's spin barriers wait for a descheduled partner on a CPU another busy
+    process shares (measured: 2.9 against 0.67 ms per PPE iteration at 2 mm), so each mode's
+    seconds per iteration are timed (not a mode's first solve, which compiles): two threads
+    first, then serially, then the faster mode, the other every PROBE solves; a mode that turns
+    slow loses its place."""
+    from scc_taichi.solver.cg import PROBE
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER, {"dx": 0.004})
+    cg = _sim(cfg).cg_p
+    assert cg.adaptive and cg.two_threads
+    assert cg.pick_two() is True
+    cg.record(True, 5.0, 20)     # the first solve compiles: not timed
+    assert cg.pick_two() is True
+    cg.record(True, 0.010, 20)   # two threads: 0.5 ms per iteration
+    assert cg.pick_two() is False
+    cg.record(False, 4.0, 20)    # (compiles)
+    assert cg.pick_two() is False
+    cg.record(False, 0.014, 20)  # serial: 0.7 ms
+    picks = [cg.pick_two() for _ in range(2 * PROBE)]
+    assert picks.count(False) == 2 and picks.count(True) == 2 * PROBE - 2  # serial only as a probe
+    for _ in range(5):
+        cg.record(True, 0.060, 20)  # the partner descheduled: 3 ms per iteration
+    picks = [cg.pick_two() for _ in range(2 * PROBE)]
+    assert picks.count(True) == 2  # two threads only as a probe now
+    for _ in range(8):
+        cg.record(True, 0.008, 20)  # the CPU free again (a probe sees it)
+    assert cg.pick_two() is True or cg.eligible % PROBE == 0
 
 
 def test_free_surface_release_holds_the_dirichlet_value():

@@ -70,6 +70,7 @@ Unknowns are vectors of dimension D (1 for pressure, 2 for velocity): one CG ove
 """
 
 import math
+import time
 
 import taichi as ti
 
@@ -78,6 +79,7 @@ from ..neighbors import exclusive_scan
 PRECONDITIONERS = {"none": 0, "jacobi": 1, "ssor": 2, "deflated": 3, "ssor_deflated": 4}
 KMAX = 400   # coarse unknowns (aggregates x dim) at most: E is factored dense
 NS = 9       # aggregates a row of M Z touches at most (aggregate edge >= 2 supports)
+PROBE = 50               # the two-thread CG's other mode is timed every PROBE eligible solves
 SPIN_LIMIT = 50_000_000  # a two-thread solve's barrier waits at most this many polls (~1-2 s)
 
 
@@ -161,6 +163,14 @@ class CG:
         self.spin_limit = ti.field(ti.i32, shape=())
         self.spin_limit[None] = SPIN_LIMIT
         self.par_failures = 0  # two-thread solves that failed and were redone serially
+        # the two-thread solve is kept only while it is the faster: each mode's seconds per
+        # iteration (moving average), the other mode probed every PROBE eligible solves. A spin
+        # barrier on a CPU shared with another busy process waits for a descheduled partner (one
+        # busy process beside a 2 mm run: 2.9 ms per PPE iteration on two threads, 0.67 serially)
+        self.adaptive = True
+        self.t_iter = {False: None, True: None}
+        self.solves = {False: 0, True: 0}  # ... and each mode's solves (the first compiles: not timed)
+        self.eligible = 0
 
     # ------------------------------------------------------------------ compaction (parallel)
     @ti.func
@@ -944,18 +954,47 @@ class CG:
             kind = kind if self.coarse else 2
         return kind
 
+    def pick_two(self) -> bool:
+        """Whether this eligible solve runs on two threads: first two threads, then serially, until
+        each is timed, then the mode whose seconds per iteration are fewer, the other one every
+        PROBE solves."""
+        self.eligible += 1
+        s, t = self.t_iter[False], self.t_iter[True]
+        if t is None:
+            return True
+        if s is None:
+            return False
+        faster = t < s
+        return (not faster) if self.eligible % PROBE == 0 else faster
+
+    def record(self, two: bool, seconds: float, iterations: int):
+        """Add a solve's seconds per iteration to its mode's moving average (not the mode's first
+        solve: it compiles the kernel, ~4-8 s cold)."""
+        self.solves[two] += 1
+        if self.solves[two] == 1:
+            return
+        v = seconds / max(1, iterations)
+        old = self.t_iter[two]
+        self.t_iter[two] = v if old is None else 0.7 * old + 0.3 * v
+
     def iterate(self, kind: int, tol: float, max_iter: int) -> tuple[int, float]:
         """The CG on the compacted M (see prepare) from the current x."""
         if kind == 2:
             it = self._solve_ssor(tol, max_iter)
         elif self.two_threads and kind in (1, 3):
-            self._solve_pcg2(kind, tol, max_iter, self.coarse)
-            it = int(self.it_f[None])
-            if self.par_fail[None]:  # a barrier waited in vain (one thread only): serially, from x0
-                self.par_failures += 1
-                self.two_threads = False
-                self._restore_x0()
+            two = self.pick_two() if self.adaptive else True
+            t0 = time.perf_counter()
+            if two:
+                self._solve_pcg2(kind, tol, max_iter, self.coarse)
+                it = int(self.it_f[None])
+                if self.par_fail[None]:  # a barrier waited in vain (one thread only): serially, from x0
+                    self.par_failures += 1
+                    self.two_threads = False
+                    self._restore_x0()
+                    it = self._solve_pcg(kind, tol, max_iter, self.coarse)
+            else:
                 it = self._solve_pcg(kind, tol, max_iter, self.coarse)
+            self.record(two, time.perf_counter() - t0, it)
         else:
             it = self._solve_pcg(kind, tol, max_iter, self.coarse)
         self.iterations = it
