@@ -151,6 +151,9 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("two_thread_cg", True, bool, "-", "run the Jacobi and deflated CG (the collapse's PPE) on two threads "
           "where the CPU backend has two or more (rows split in two, a spin barrier for each sum and "
           "mat-vec; the sums' rounding differs, so the iterates agree to the tolerance, not to the bit)"),
+        P("two_thread_cg_timed", False, bool, "-", "two_thread_cg only while it times faster than the serial CG "
+          "(each mode timed, the other probed every 50 solves): for a CPU shared with other busy processes, "
+          "where spin barriers wait; the choice follows the timing, so runs are no longer reproducible to the bit"),
         P("precision", "f32", str, "-", "floating point precision of all fields", choices=("f32", "f64")),
         P("sort_every", 20, int, "steps", "reorder fluid particles by cell every this many steps", lo=1, hi=100000),
         P("image_capacity_factor", 1.5, float, "-", "safety factor of the mirror-particle buffer", lo=1.0, hi=20.0),

@@ -191,7 +191,8 @@ def test_two_thread_cg_is_kept_only_while_it_is_faster():
     first, then serially, then the faster mode, the other every PROBE solves; a mode that turns
     slow loses its place."""
     from scc_taichi.solver.cg import PROBE
-    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER, {"dx": 0.004})
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER,
+                      {"dx": 0.004, "two_thread_cg_timed": True})
     cg = _sim(cfg).cg_p
     assert cg.adaptive and cg.two_threads
     assert cg.pick_two() is True

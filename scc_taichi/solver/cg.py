@@ -167,7 +167,7 @@ class CG:
         # iteration (moving average), the other mode probed every PROBE eligible solves. A spin
         # barrier on a CPU shared with another busy process waits for a descheduled partner (one
         # busy process beside a 2 mm run: 2.9 ms per PPE iteration on two threads, 0.67 serially)
-        self.adaptive = True
+        self.adaptive = False  # (numerics.two_thread_cg_timed)
         self.t_iter = {False: None, True: None}
         self.solves = {False: 0, True: 0}  # ... and each mode's solves (the first compiles: not timed)
         self.eligible = 0

@@ -105,6 +105,7 @@ class ISPH:
         self.cg_p = CG(st, self.nbrs, 1, agg if coarse else 0.0)
         self.cg_u = CG(st, self.nbrs, 2, agg if coarse else 0.0) if num.viscous == "implicit" else None
         self.cg_p.two_threads = bool(num.two_thread_cg) and runtime.cpu_threads() >= 2
+        self.cg_p.adaptive = bool(num.two_thread_cg_timed)
         # auto: each system's expected SSOR iterations (deflated solves take about half or less: the
         # PPE 54 -> 25 at 2 mm in the collapse, the viscous system 66 -> 23 in the creeping phase);
         # the first step measures them with SSOR (and compiles no deflation kernel before it)
