@@ -93,6 +93,18 @@ def test_ppe_operator_is_the_laplacian():
     np.testing.assert_allclose(Mp, -4.0 / 1000.0, rtol=0.02)
 
 
+def _manufactured(sim):
+    """b = M p for a smooth pressure that is 0 on the free surface; returns that pressure."""
+    cg = sim.cg_p
+    fs = sim.state.fs.to_numpy().astype(bool)
+    x = sim.state.x.to_numpy()[: cg.n]
+    p_exact = 1000 * 9.81 * (x[fs, 1].mean() - x[:, 1]) * (1.0 + 0.5 * np.sin(np.pi * x[:, 0] / 0.1))
+    p_exact[fs[: cg.n]] = 0.0
+    cg.x.from_numpy(p_exact[:, None].astype(np.float32))
+    cg.apply_to(cg.x, cg.b, 0.0, False)
+    return p_exact
+
+
 @pytest.mark.parametrize("preconditioner", ["jacobi", "ssor", "deflated", "ssor_deflated"])
 def test_cg_recovers_manufactured_pressure(preconditioner):
     cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.1}, WATER,
@@ -100,13 +112,7 @@ def test_cg_recovers_manufactured_pressure(preconditioner):
     sim = _sim(cfg)
     _prepare(sim)
     cg = sim.cg_p
-    fs = sim.state.fs.to_numpy().astype(bool)
-    x = sim.state.x.to_numpy()[: cg.n]
-    ys = x[fs, 1].mean()
-    p_exact = 1000 * 9.81 * (ys - x[:, 1]) * (1.0 + 0.5 * np.sin(np.pi * x[:, 0] / 0.1))
-    p_exact[fs] = 0.0
-    cg.x.from_numpy(p_exact[:, None].astype(np.float32))
-    cg.apply_to(cg.x, cg.b, 0.0, False)
+    p_exact = _manufactured(sim)
     cg.x.fill(0.0)
     # every stopping test is on the true residual; in f32 the Jacobi-type iterations (jacobi,
     # deflated) reach ~7e-6 here, the SSOR split system 4e-7
@@ -126,18 +132,6 @@ def test_cg_recovers_manufactured_pressure(preconditioner):
         sim2.cg_p.x.fill(0.0)
         it_jacobi, _ = sim2.cg_p.solve(0.0, False, "jacobi", 1.5, 1e-5, 2000)  # its true floor
         assert it < 0.6 * it_jacobi, (it, it_jacobi)
-
-
-def _manufactured(sim):
-    """b = M p for a smooth pressure that is 0 on the free surface; returns that pressure."""
-    cg = sim.cg_p
-    fs = sim.state.fs.to_numpy().astype(bool)
-    x = sim.state.x.to_numpy()[: cg.n]
-    p_exact = 1000 * 9.81 * (x[fs, 1].mean() - x[:, 1]) * (1.0 + 0.5 * np.sin(np.pi * x[:, 0] / 0.1))
-    p_exact[fs[: cg.n]] = 0.0
-    cg.x.from_numpy(p_exact[:, None].astype(np.float32))
-    cg.apply_to(cg.x, cg.b, 0.0, False)
-    return p_exact
 
 
 def test_two_thread_cg_gives_the_serial_solution():

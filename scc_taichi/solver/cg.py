@@ -151,7 +151,7 @@ class CG:
             self.E = ti.field(ti.f64, shape=(KMAX, KMAX))   # E, then its LU factors in place
             self.ec = ti.field(ti.f64, shape=KMAX)
             self.mu = ti.field(ti.f64, shape=KMAX)
-            self.ec2 = ti.field(ti.f64, shape=(2, KMAX))  # the two threads' parts of ec (two_threads)
+            self.ec2 = ti.field(ti.f64, shape=(2, KMAX))  # c summed into (a thread's part of) ec
         # the two-thread solve (see _solve_pcg2): a spin barrier's counter, partial sums, the row
         # split, x at the solve's start (a failed solve is redone from it) and the failure flag
         self.two_threads = False
@@ -532,23 +532,31 @@ class CG:
     @ti.func
     def _coarse_solve(self, v: ti.template(), K, mode: ti.template()):
         """mu = E^-1 c with c = Z^T v (mode 0) or (M Z)^T v - Z^T r (mode 1: the A-DEF2 correction)."""
+        self._coarse_rhs(0, v, K, mode, 0, self.n)
         for r in range(K):
-            self.ec[r] = ti.cast(0.0, ti.f64)
-        for j in range(self.n):
+            self.ec[r] = self.ec2[0, r]
+        self._coarse_tri(K)
+
+    @ti.func
+    def _coarse_rhs(self, part, v: ti.template(), K, mode: ti.template(), lo, hi):
+        """Rows lo .. hi - 1's share of c (see _coarse_solve) into ec2[part] (f64): all rows for
+        the serial solve, one thread's for the two-thread one."""
+        for r in range(K):
+            self.ec2[part, r] = ti.cast(0.0, ti.f64)
+        for j in range(lo, hi):
             if ti.static(mode == 1):
                 for q in range(self.n_mz[j]):  # (M Z)^T v
                     y = self.mz[j, q].transpose() @ v[j]
                     b = self.mz_id[j, q]
                     for r in ti.static(range(self.dim)):
-                        self.ec[b * self.dim + r] += ti.cast(y[r], ti.f64)
+                        self.ec2[part, b * self.dim + r] += ti.cast(y[r], ti.f64)
             a = self.agg[j]
             if a >= 0:
                 for r in ti.static(range(self.dim)):
                     if ti.static(mode == 1):
-                        self.ec[a * self.dim + r] -= ti.cast(self.r[j][r], ti.f64)
+                        self.ec2[part, a * self.dim + r] -= ti.cast(self.r[j][r], ti.f64)
                     else:
-                        self.ec[a * self.dim + r] += ti.cast(v[j][r], ti.f64)
-        self._coarse_tri(K)
+                        self.ec2[part, a * self.dim + r] += ti.cast(v[j][r], ti.f64)
 
     @ti.func
     def _coarse_tri(self, K):
@@ -718,22 +726,7 @@ class CG:
     def _coarse_solve2(self, tid, gen, v: ti.template(), K, mode: ti.template(), lo, hi):
         """_coarse_solve on two threads: each sums its rows' part of c into ec2, thread 0 adds
         the parts and solves; returns gen."""
-        for r in range(K):
-            self.ec2[tid, r] = ti.cast(0.0, ti.f64)
-        for j in range(lo, hi):
-            if ti.static(mode == 1):
-                for q in range(self.n_mz[j]):
-                    y = self.mz[j, q].transpose() @ v[j]
-                    b = self.mz_id[j, q]
-                    for r in ti.static(range(self.dim)):
-                        self.ec2[tid, b * self.dim + r] += ti.cast(y[r], ti.f64)
-            a = self.agg[j]
-            if a >= 0:
-                for r in ti.static(range(self.dim)):
-                    if ti.static(mode == 1):
-                        self.ec2[tid, a * self.dim + r] -= ti.cast(self.r[j][r], ti.f64)
-                    else:
-                        self.ec2[tid, a * self.dim + r] += ti.cast(v[j][r], ti.f64)
+        self._coarse_rhs(tid, v, K, mode, lo, hi)
         g = self._barrier(gen)
         if tid == 0:
             for r in range(K):
