@@ -11,8 +11,9 @@ Figures:
   mean dt, wall seconds per simulated second (whole run and first 3 s), microseconds per
   particle-step, ms per step and stage, CG iterations per step;
 - the step cost over the first ``--window`` simulated seconds at dx = 4, 2.8, 2 and 1.4 mm (the
-  same stretch of the same flow, the first 3 compiling steps not counted), in microseconds per
-  particle-step and per particle-iteration;
+  same stretch of the same flow, the first 3 compiling steps not counted; the four advance in turn,
+  in 5 rounds, so that the machine's drift falls on all alike), in microseconds per particle-step
+  and per particle-iteration;
 - start-up: wall seconds from process start to the end of the first step, with an empty
   (cold) and a filled (warm) Taichi offline cache.
 """
@@ -30,6 +31,7 @@ from scc_taichi.solver.isph import STAGES  # noqa: E402 (after _common puts the 
 
 CONFIG = ROOT / "configs" / "slump.json"
 WARMUP = 3  # steps not timed in the step-cost runs
+ROUNDS = 5  # the step-cost runs advance in turn, window / ROUNDS each
 
 _FIRST_STEP = r"""
 import sys, time, json
@@ -103,34 +105,49 @@ def run_figures(run_dir, summary: dict | None = None) -> dict:
             "run_dir": str(run_dir)}
 
 
-def step_cost(dx_mm: float, window: float) -> dict:
-    """Solver cost per particle-step over the first ``window`` s at dx (the first ``WARMUP``
-    steps, which compile kernels, not counted)."""
+def step_cost(dxs, window: float, rounds: int = ROUNDS) -> list[dict]:
+    """Solver cost per particle-step over the first ``window`` s at each dx (the first ``WARMUP``
+    steps, which compile kernels, not counted). The resolutions run interleaved: ``rounds`` rounds,
+    each advancing every simulator by window / rounds in turn, so that a drift of the machine's
+    speed (up to 2x within an hour on this VM) falls on all of them alike instead of on whichever
+    ran last. Per row the whole window's figures, and the cost of its cheapest and dearest round."""
     from scc_taichi import config, scenes
     from scc_taichi.solver import ISPH
 
-    cfg = config.load(CONFIG, [f"numerics.dx={dx_mm / 1000}"])
-    sim = ISPH(cfg, scenes.build(cfg))
-    for _ in range(WARMUP):  # the first steps compile (the deflated PPE's kernels at step 2)
-        sim.step()
-    t0 = time.perf_counter()
-    k0 = sim.step_count
-    base = dict(sim.timings)
-    it0 = dict(sim.cg_iterations)
-    b0 = dict(sim.dt_bounds)
-    while sim.t < window:
-        sim.step()
-    wall = time.perf_counter() - t0
-    steps = sim.step_count - k0
-    n = sim.state.n_fluid
-    ppe = (sim.cg_iterations["pressure"] - it0["pressure"]) / steps
-    visc = (sim.cg_iterations["viscous"] - it0["viscous"]) / steps
-    timings = {k: sim.timings[k] - base[k] for k in STAGES}
-    return {"dx_mm": dx_mm, "particles": n, "steps": steps, "ms_per_step": 1e3 * wall / steps,
-            "us_per_particle_step": 1e6 * wall / (steps * n), "ppe_it_per_step": ppe, "visc_it_per_step": visc,
-            "us_per_particle_iteration": 1e6 * (timings["ppe_solve"] + timings["viscous"]) / (steps * n * (ppe + visc)),
-            **_stage_ms(timings, steps),
-            "steps_by_dt_bound": {k: v - b0[k] for k, v in sim.dt_bounds.items() if v > b0[k]}}
+    sims = []
+    for dx_mm in dxs:
+        cfg = config.load(CONFIG, [f"numerics.dx={dx_mm / 1000}"])
+        sim = ISPH(cfg, scenes.build(cfg))
+        for _ in range(WARMUP):  # the first steps compile (the deflated PPE's kernels at step 2)
+            sim.step()
+        sims.append({"dx_mm": dx_mm, "sim": sim, "k0": sim.step_count, "base": dict(sim.timings),
+                     "it0": dict(sim.cg_iterations), "b0": dict(sim.dt_bounds), "wall": 0.0, "rounds": []})
+    for k in range(1, rounds + 1):
+        for r in sims:
+            sim = r["sim"]
+            t0, s0 = time.perf_counter(), sim.step_count
+            while sim.t < window * k / rounds:
+                sim.step()
+            w = time.perf_counter() - t0
+            r["wall"] += w
+            if sim.step_count > s0:
+                r["rounds"].append(1e6 * w / ((sim.step_count - s0) * sim.state.n_fluid))
+    out = []
+    for r in sims:
+        sim, wall = r["sim"], r["wall"]
+        steps = sim.step_count - r["k0"]
+        n = sim.state.n_fluid
+        ppe = (sim.cg_iterations["pressure"] - r["it0"]["pressure"]) / steps
+        visc = (sim.cg_iterations["viscous"] - r["it0"]["viscous"]) / steps
+        timings = {k: sim.timings[k] - r["base"][k] for k in STAGES}
+        out.append({"dx_mm": r["dx_mm"], "particles": n, "steps": steps, "ms_per_step": 1e3 * wall / steps,
+                    "us_per_particle_step": 1e6 * wall / (steps * n),
+                    "us_per_particle_step_rounds": [min(r["rounds"]), max(r["rounds"])],
+                    "ppe_it_per_step": ppe, "visc_it_per_step": visc,
+                    "us_per_particle_iteration": 1e6 * (timings["ppe_solve"] + timings["viscous"]) / (steps * n * (ppe + visc)),
+                    **_stage_ms(timings, steps),
+                    "steps_by_dt_bound": {k: v - r["b0"][k] for k, v in sim.dt_bounds.items() if v > r["b0"][k]}})
+    return out
 
 
 def main(argv=None):
@@ -159,12 +176,14 @@ def main(argv=None):
     from scc_taichi import runtime
 
     runtime.init("cpu", "f32")
-    out["step_cost"] = [step_cost(d, a.window) for d in a.dx]
+    out["step_cost"] = step_cost(a.dx, a.window)
     cols = ["dx_mm", "particles", "steps", "ms_per_step", "us_per_particle_step", "ppe_it_per_step",
             "visc_it_per_step", "us_per_particle_iteration", *[f"{k}_ms" for k in STAGES]]
     print(table(out["step_cost"], cols))
     for r in out["step_cost"]:
-        print(f"dx {r['dx_mm']} mm, steps by the bound that set their dt: {r['steps_by_dt_bound']}")
+        lo, hi = r["us_per_particle_step_rounds"]
+        print(f"dx {r['dx_mm']} mm: us/particle-step {lo:.3f}-{hi:.3f} over the rounds; steps by the bound "
+              f"that set their dt: {r['steps_by_dt_bound']}")
     us = [r["us_per_particle_step"] for r in out["step_cost"]]
     out["step_cost_spread"] = max(us) / min(us) - 1.0
     print(f"us/particle-step: largest / smallest - 1 = {out['step_cost_spread']:.1%}")
