@@ -7,8 +7,9 @@
                                               # finished `python main.py --config configs/slump.json`
 
 Figures:
-- the whole default run as a user starts it (frames and GIFs included): wall time to rest, steps,
-  mean dt, wall seconds per simulated second (whole run and first 3 s), microseconds per
+- the whole default run as a user starts it (`main.py` in a process of its own, warm cache, frames
+  and GIFs included): wall time to rest, steps, mean dt, wall seconds per simulated second (whole
+  run; first 3 s with and without the start-up), microseconds per
   particle-step, ms per step and stage, CG iterations per step;
 - the step cost over the first ``--window`` simulated seconds at dx = 4, 2.8, 2 and 1.4 mm (the
   same stretch of the same flow, the first 3 compiling steps not counted; the four advance in turn,
@@ -66,12 +67,18 @@ def _stage_ms(timings: dict, steps: int) -> dict:
 
 
 def full_run() -> dict:
-    """The default slump as a user runs it: python main.py --config configs/slump.json."""
-    from scc_taichi import app, config
-
-    cfg = config.load(CONFIG, ["run.progress_interval=0"])
-    res = app.run(cfg, str(ROOT / "outputs" / "benchmarks"), log=lambda *a: None)
-    return run_figures(res.run_dir, res.summary)
+    """The default slump as a user runs it, in a process of its own: python main.py --config
+    configs/slump.json, with the offline cache as the start-up and step-cost runs left it (warm).
+    (In the runner's own process a further simulator compiles its kernels anew: its first step took
+    20 s against 5.9 s in a fresh process with that cache.)"""
+    out_root = ROOT / "outputs" / "benchmarks"
+    before = set(out_root.glob("slump_*")) if out_root.exists() else set()
+    r = subprocess.run([sys.executable, str(ROOT / "main.py"), "--config", str(CONFIG), "--out", str(out_root),
+                        "--set", "run.progress_interval=0"], capture_output=True, text=True)
+    new = sorted(set(out_root.glob("slump_*")) - before)
+    if r.returncode != 0 or not new:
+        raise SystemExit(f"the default run failed (exit {r.returncode}): {r.stderr.strip()[-500:]}")
+    return run_figures(new[-1])
 
 
 def run_figures(run_dir, summary: dict | None = None) -> dict:
@@ -90,10 +97,16 @@ def run_figures(run_dir, summary: dict | None = None) -> dict:
     with open(run_dir / "timeseries.csv") as f:
         first3 = [r for r in csv.DictReader(f) if float(r["time"]) <= 3.0]
     w3 = float(first3[-1]["wall_s"]) / float(first3[-1]["time"]) if first3 else None
+    # the same without the start-up: from the end of the first step (compiling) to 3 s
+    w3s = None
+    if len(first3) > 1:
+        a, b = first3[0], first3[-1]
+        w3s = (float(b["wall_s"]) - float(a["wall_s"])) / (float(b["time"]) - float(a["time"]))
     n = s["particles"] * s["steps"]
     return {"status": s["status"], "t_rest_s": s["time_s"], "wall_s": s["wall_time_s"], "steps": s["steps"],
             "particles": s["particles"], "mean_dt_ms": 1e3 * s["mean_dt_s"],
             "wall_s_per_sim_s": s["wall_s_per_simulated_s"], "wall_s_per_sim_s_first_3s": w3,
+            "wall_s_per_sim_s_first_3s_after_first_step": w3s,
             "steps_first_3s": int(first3[-1]["step"]) if first3 else None,
             "steps_by_dt_bound": s.get("steps_by_dt_bound"),
             "us_per_particle_step": 1e6 * s["wall_time_s"] / n,
@@ -194,7 +207,8 @@ def main(argv=None):
     else:
         out["full"] = full_from or full_run()
         print(table([out["full"]], ["status", "t_rest_s", "wall_s", "steps", "mean_dt_ms", "wall_s_per_sim_s",
-                                    "wall_s_per_sim_s_first_3s", "us_per_particle_step", "ppe_it_per_step",
+                                    "wall_s_per_sim_s_first_3s", "wall_s_per_sim_s_first_3s_after_first_step",
+                                    "us_per_particle_step", "ppe_it_per_step",
                                     "visc_it_per_step", *[f"{k}_ms" for k in STAGES], "final_spread_m"]))
         print("steps by the bound that set their dt:", out["full"]["steps_by_dt_bound"])
     print(f"written: {write('speed', out)}")
