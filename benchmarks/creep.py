@@ -12,7 +12,8 @@ the flux of that shear profile (for a Newtonian liquid G = tau^3 / (3 mu), q = -
 It starts from the yield-stress shape whose spread is the 2 mm SPH run's at 3 s (lubrication does
 not hold in the collapse) and reports the spread (where the film is thicker than half a particle
 spacing, 1 mm), the spreading rate, and when the slump's at-rest test (configs/slump.json: the
-spread's range within 0.2 mm/s x 2 s over the last 2 s) would first pass, for mu_0 / mu_p = 100,
+spread's range within 0.2 mm/s x 2 s over the last 2 s; and the code's default, 1 mm/s x 0.5 s)
+would first pass, for mu_0 / mu_p = 100,
 1,000 (the default) and 10,000; beside it the 2 mm SPH run's spread history
 (benchmarks/results/slump_2mm_spread.csv, the speed runner's run of session 14).
 
@@ -34,6 +35,7 @@ AREA = 0.045            # m^2: the cone's 2D section (configs/slump.json)
 T0, SPREAD0 = 3.0, 0.9037   # the 2 mm SPH run's spread at 3 s (slump_2mm_spread.csv)
 H_FRONT = 0.001         # m: the front is where the film is thicker than this (half a 2 mm spacing)
 REST_RATE, REST_WINDOW = 0.0002, 2.0   # configs/slump.json's at-rest test
+LOOSE_RATE, LOOSE_WINDOW = 0.001, 0.5  # the code's default test (run.rest_front_speed, run.rest_window)
 RATIOS = (100.0, 1000.0, 10000.0)
 
 
@@ -158,6 +160,7 @@ def main(argv=None):
         rows = spread_history(ratio, t_end)
         t_rest, rest_m = rest_time(rows)
         s_rest = at(rows, t_rest)[1] if t_rest is not None else None
+        t_loose, _ = rest_time(rows, LOOSE_RATE, LOOSE_WINDOW)
         mu0 = ratio * MU_P
         run = {"mu0_ratio": ratio,
                "shear_rate_at_yield_1_s": float(CrossFilm(MU_P, TAU_Y, mu0).gammadot(np.array([TAU_Y]))[0]),
@@ -168,20 +171,22 @@ def main(argv=None):
                                     if b <= t_end},
                "passes_analytic_at_s": next((r[0] for r in rows if r[1] >= analytic), None),
                "rest_time_s": t_rest, "rest_spread_m": s_rest, "rest_moment_spread_m": rest_m,
+               "loose_rest_time_s": t_loose,
+               "loose_rest_spread_m": at(rows, t_loose)[1] if t_loose is not None else None,
                "final": {"time_s": rows[-1][0], "spread_m": rows[-1][1], "max_height_m": rows[-1][2],
                          "moment_spread_m": rows[-1][3]}}
         out["runs"].append(run)
         table_rows.append({"mu0/mu_p": ratio, **{f"s@{c:g}s": run["spread_at_s"][f"{c:g}"] for c in checkpoints},
                            "mm/s 45-60": run["rate_45_60_mm_s"], "moment mm/s 45-60": run["moment_rate_mm_s"]["45-60"],
                            "past analytic at": run["passes_analytic_at_s"],
-                           "rest at": t_rest, "rest spread": s_rest})
+                           "rest at": t_rest, "rest spread": s_rest, "loose rest at": t_loose})
     sph_run = {"spread_at_s": {f"{c:g}": at(sph, c)[1] for c in checkpoints},
                "rate_45_60_mm_s": 1e3 * rate_over(sph, 45.0, 60.0),
                "wall_s_per_sim_s_3_60": (at(sph, 60.0)[2] - at(sph, 3.0)[2]) / (at(sph, 60.0)[0] - at(sph, 3.0)[0])}
     out["sph_2mm"] = sph_run
     table_rows.append({"mu0/mu_p": "SPH 2 mm", **{f"s@{c:g}s": sph_run["spread_at_s"][f"{c:g}"] for c in checkpoints},
                        "mm/s 45-60": sph_run["rate_45_60_mm_s"], "rest at": "not by 60 s"})
-    cols = ["mu0/mu_p", *[f"s@{c:g}s" for c in checkpoints], "mm/s 45-60", "moment mm/s 45-60", "past analytic at", "rest at", "rest spread"]
+    cols = ["mu0/mu_p", *[f"s@{c:g}s" for c in checkpoints], "mm/s 45-60", "moment mm/s 45-60", "past analytic at", "rest at", "rest spread", "loose rest at"]
     print(f"lubrication model of the 2D Cross pile from the 2 mm run's spread at {T0:g} s; analytic "
           f"Bingham spread {analytic:.4f} m; at-rest test {1e3 * REST_RATE:g} mm/s over {REST_WINDOW:g} s")
     print(table(table_rows, cols))
