@@ -1,6 +1,6 @@
 """How long the Cross-model pile itself takes to come to rest: lubrication theory, without SPH.
 
-``python -m benchmarks.creep`` (NumPy only, a few minutes) solves the thin-film (lubrication)
+``python -m benchmarks.creep`` (NumPy only, ~20 s) solves the thin-film (lubrication)
 equation of a plane 2D pile of the default mix spreading on a no-slip floor,
 
     h_t + q_x = 0,   q = -sign(h_x) h^2 G(tau_b) / tau_b^2,   tau_b = rho g h |h_x|,
@@ -12,14 +12,14 @@ the flux of that shear profile (for a Newtonian liquid G = tau^3 / (3 mu), q = -
 It starts from the yield-stress shape whose spread is the 2 mm SPH run's at 3 s (lubrication does
 not hold in the collapse) and reports the spread (where the film is thicker than half a particle
 spacing, 1 mm), the spreading rate, and when the slump's at-rest test (configs/slump.json: the
-spread's range within 0.2 mm/s x 2 s over the last 2 s; and the code's default, 1 mm/s x 0.5 s)
-would first pass, for mu_0 / mu_p = 100,
-1,000 (the default) and 10,000; beside it the 2 mm SPH run's spread history
+spread's range within 0.2 mm/s x 2 s over the last 2 s; and the code's default, 1 mm/s x 0.5 s;
+read on the moment spread, see moment_spread) would first pass, for mu_0 / mu_p = 100, 1,000 (the
+default) and 10,000; beside it the 2 mm SPH run's spread history
 (benchmarks/results/slump_2mm_spread.csv, the speed runner's run of session 14).
 
 What it shows: a Cross fluid has no yield point. At the Bingham rest shape (the 2D analytic spread,
 1.236 m) the floor stress is tau_y, where the Cross model flows at gammadot = tau_y / sqrt(mu_0 mu_p)
-(K gammadot = sqrt(mu_0 / mu_p) ~ 32 at mu_0 = 1000 mu_p), not tau_y / mu_0, so the pile creeps
+(K gammadot ~ sqrt(mu_0 / mu_p) ~ 32 at mu_0 = 1000 mu_p), not tau_y / mu_0, so the pile creeps
 through the analytic spread and beyond, ever slower. Writes benchmarks/results/creep.json.
 """
 import csv
