@@ -28,10 +28,15 @@ import sys
 
 import numpy as np
 
-from benchmarks._common import RESULTS, table, write
+from benchmarks._common import RESULTS, ROOT, table, write
+from scc_taichi import config, metrics, scenes
+from scc_taichi.rheology import cross_np
 
-RHO, G_ACC, MU_P, TAU_Y = 2380.0, 9.81, 48.4, 56.3
-AREA = 0.045            # m^2: the cone's 2D section (configs/slump.json)
+# the default mix and the cone's 2D section, from configs/slump.json (the SPH run beside it is its)
+_CFG = config.load(ROOT / "configs" / "slump.json")
+RHO, MU_P, TAU_Y = _CFG.material.density, _CFG.material.plastic_viscosity, _CFG.material.yield_stress
+G_ACC = abs(_CFG.gravity[1])
+AREA = scenes.build(_CFG).info["area"]   # m^2
 T0, SPREAD0 = 3.0, 0.9037   # the 2 mm SPH run's spread at 3 s (slump_2mm_spread.csv)
 H_FRONT = 0.001         # m: the front is where the film is thicker than this (half a 2 mm spacing)
 REST_RATE, REST_WINDOW = 0.0002, 2.0   # configs/slump.json's at-rest test
@@ -43,9 +48,8 @@ class CrossFilm:
     """The thin-film flux of the Cross model: gammadot(tau) and G(tau) tabulated on a log grid."""
 
     def __init__(self, mu_p: float, tau_y: float, mu0: float):
-        K = mu0 / tau_y
         gd = np.logspace(-14, 4, 40001)
-        tau = gd * (mu_p + (mu0 - mu_p) / (1.0 + K * gd))
+        tau = gd * cross_np(gd, mu_p, tau_y, mu0)
         if not np.all(np.diff(tau) > 0):
             raise ValueError("the Cross stress is not monotone in the shear rate")
         f = tau * gd
@@ -148,7 +152,7 @@ def sph_rows():
 
 def main(argv=None):
     t_end = float(argv[0]) if argv else 400.0
-    analytic = 2.0 * (9.0 * RHO * G_ACC * AREA**2 / (32.0 * TAU_Y)) ** (1.0 / 3.0)
+    analytic = metrics.slump_analytic_spread(RHO, G_ACC, AREA, TAU_Y)
     sph = sph_rows()
     checkpoints = (10.0, 20.0, 30.0, 45.0, 60.0)
     out = {"what": "lubrication (thin-film) model of the 2D Cross pile; spread where h > 1 mm",

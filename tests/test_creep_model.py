@@ -1,16 +1,12 @@
 """The lubrication model behind benchmarks.creep (how long the Cross pile itself takes to come to
 rest): its rheology table, thin-film flux and spread measures against closed forms."""
 import math
-import sys
 
 import numpy as np
 import pytest
 
-from conftest import ROOT
-
-sys.path.insert(0, str(ROOT))
-from benchmarks import creep  # noqa: E402
-from scc_taichi.rheology import cross_np  # noqa: E402
+from benchmarks import creep
+from scc_taichi.rheology import cross_np
 
 MU_P, TAU_Y = 48.4, 56.3
 
