@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Set up scc-taichi on Debian: Vulkan for headless GGUI (lavapipe), a virtual environment, the packages.
+# Set up scc-taichi on Debian: Vulkan for headless GGUI (lavapipe), a virtual environment, the packages,
+# and the project itself (editable), which gives the command .venv/bin/scc-taichi.
 set -euo pipefail
 cd "$(dirname "$0")"
 if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null; then
@@ -15,4 +16,5 @@ else
 fi
 [ -x .venv/bin/python ] || python3 -m venv .venv
 .venv/bin/python -m pip install -q --disable-pip-version-check -r requirements.txt
+.venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e .  # the command .venv/bin/scc-taichi
 echo "setup: done ($(.venv/bin/python -c 'import taichi; print("taichi", taichi.__version__)' 2>/dev/null | tail -1))"
