@@ -7,6 +7,7 @@ last ``rest_window`` seconds (the range of every sample in that window, not only
 """
 import math
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -14,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint, io, metrics, render, scenes
+from . import checkpoint, io, metrics, progress, render, report, scenes, vtk
 from .solver import ISPH, SolverError
 
 
@@ -26,19 +27,17 @@ class RunResult:
     final: dict | None = None  # the last snapshot (x, u, p, gammadot, mu, fs, lev, pid of the fluid)
 
 
-def _frame_times(run, t_end):
-    ts = set(round(float(t), 9) for t in run.frame_times if t <= t_end)
-    if run.frame_interval > 0:
-        n = int(math.floor(t_end / run.frame_interval + 1e-9))
-        ts.update(round(k * run.frame_interval, 9) for k in range(n + 1))
+def _interval_times(interval, t_end, extra=()):
+    """0, interval, 2 interval, ... up to t_end, and the ``extra`` times up to t_end, sorted."""
+    ts = set(round(float(t), 9) for t in extra if t <= t_end)
+    if interval > 0:
+        n = int(math.floor(t_end / interval + 1e-9))
+        ts.update(round(k * interval, 9) for k in range(n + 1))
     return sorted(ts)
 
 
-def _fmt_eta(seconds):
-    if not math.isfinite(seconds):
-        return "?"
-    m, s = divmod(int(seconds), 60)
-    return f"{m}:{s:02d}"
+def _frame_times(run, t_end):
+    return _interval_times(run.frame_interval, t_end, run.frame_times)
 
 
 def _say(*args):
@@ -107,6 +106,8 @@ def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | Non
                 job.progress(info)
         except SolverError as e:
             job.fail(e)
+        finally:
+            job.bar.close()
     return job.finish()
 
 
@@ -124,6 +125,8 @@ class _Run:
         self.sample_dt = min(0.01, self.r.t_end / 100)
         self.next_sample, self.next_frame = 0.0, 0
         self.t_first_step, self.wall_before = None, 0.0
+        self.frame_t = []  # simulated time of each frame drawn [s]
+        self.interactive = log is _say and sys.stdout.isatty()  # a terminal: the progress bar
         self.next_ckpt = self.r.checkpoint_interval if self.r.checkpoint_interval > 0 else math.inf
 
     # set-up
@@ -140,13 +143,20 @@ class _Run:
             self.log(note)
         self.mets = metrics.for_scene(cfg, self.scene, sim)
         self._set_up_frames()
-        self.last_progress = time.perf_counter()
+        self.vtk_ts = _interval_times(self.r.vtk_interval, self.r.t_end)
+        self.next_vtk, vtk_entries = 0, []
         if loop is not None:
             self._restore_loop(loop)
+            self.next_vtk, vtk_entries = loop.get("next_vtk", 0), loop.get("vtk_entries", [])
+        self.vtk = vtk.Writer(self.run_dir, self.scene, sim.table.h_tab.to_numpy(), vtk_entries) if self.vtk_ts else None
         snap = sim.snapshot()
         if loop is None and self.frame_ts and self.frame_ts[0] <= 0.0:
             self.draw(snap, 0.0)
             self.next_frame = 1
+        if loop is None and self.vtk:
+            self.vtk.frame(snap, 0.0)
+            self.next_vtk = 1
+        self.bar = progress.Progress(self.r.t_end, self.r.progress_interval, self.log, self.interactive, sim.t)
 
     def _fresh(self, out_root):
         """A new run folder with the resolved config (config.json); no loop state."""
@@ -187,6 +197,7 @@ class _Run:
         self.next_ckpt = loop["next_checkpoint"]
         for f in self.frame_paths:
             self.frame_paths[f] = [self.run_dir / "frames" / f"{f}_{k:04d}.png" for k in range(loop["frames"])]
+        self.frame_t = list(loop.get("frame_t", []))
 
     # the step loop
 
@@ -206,7 +217,8 @@ class _Run:
         the run is at rest (``run.stop_at_rest``)."""
         sim, ft = self.sim, self.frame_ts
         need_frame = self.next_frame < len(ft) and sim.t >= ft[self.next_frame] - 1e-9
-        if not (sim.t >= self.next_sample - 1e-12 or need_frame):
+        need_vtk = self.next_vtk < len(self.vtk_ts) and sim.t >= self.vtk_ts[self.next_vtk] - 1e-9
+        if not (sim.t >= self.next_sample - 1e-12 or need_frame or need_vtk):
             return False
         snap = sim.snapshot()
         row = self.mets.sample(snap, info)
@@ -220,6 +232,10 @@ class _Run:
             self.fronts.append((sim.t, f))
         if need_frame:
             self.frame(snap)
+        if need_vtk:
+            self.vtk.frame(snap, sim.t)
+            while self.next_vtk < len(self.vtk_ts) and self.vtk_ts[self.next_vtk] <= sim.t + 1e-9:
+                self.next_vtk += 1
         return self.r.stop_at_rest and at_rest(self.cfg, self.mets, snap, row, self.fronts, sim.t)
 
     def frame(self, snap):
@@ -240,6 +256,7 @@ class _Run:
             path = self.run_dir / "frames" / f"{f}_{k:04d}.png"
             io.save_png(path, img)
             self.frame_paths[f].append(path)
+        self.frame_t.append(float(t))
 
     def checkpoint_if_due(self):
         """A checkpoint every ``run.checkpoint_interval`` simulated seconds."""
@@ -254,7 +271,8 @@ class _Run:
         checkpoint.save(self.run_dir, self.sim, {
             "rows": self.rows, "fronts": self.fronts, "next_sample": self.next_sample, "next_frame": self.next_frame,
             "frames": n_frames, "first_step_s": self.t_first_step, "wall_s": self.wall(),
-            "next_checkpoint": self.next_ckpt})
+            "next_checkpoint": self.next_ckpt, "frame_t": self.frame_t, "next_vtk": self.next_vtk,
+            "vtk_entries": self.vtk.entries if self.vtk else []})
         io.write_csv(self.run_dir / "timeseries.csv", self.rows, self.mets.columns)
 
     def interrupt(self, signame):
@@ -272,16 +290,8 @@ class _Run:
             self.log(f"  the last checkpoint (before the failure) is in {self.run_dir}")
 
     def progress(self, info):
-        """A progress line every ``run.progress_interval`` wall seconds."""
-        r, sim = self.r, self.sim
-        now = time.perf_counter()
-        if r.progress_interval > 0 and now - self.last_progress >= r.progress_interval:
-            self.last_progress = now
-            el = now - self.t_wall0
-            eta = el / sim.t * (r.t_end - sim.t) if sim.t > 0 else float("inf")
-            self.log(f"  t = {sim.t:7.3f} s  step {sim.step_count:6d}  dt = {info.dt:.2e} s  "
-                     f"PPE {info.ppe_iter:4d} it  visc {info.visc_iter:4d} it  max|u| = {info.max_speed:.3f} m/s  "
-                     f"wall {el:6.1f} s  ETA <= {_fmt_eta(eta)}")
+        """The progress bar (a terminal) or a line every ``run.progress_interval`` wall seconds."""
+        self.bar.update(self.sim.t, self.sim.step_count, self.wall(), info)
 
     # the end
 
@@ -293,6 +303,8 @@ class _Run:
         if renderer and self.status != "interrupted" and (not self.frame_paths[r.fields[0]]
                                                           or self.status in ("rest", "failed")):
             self.draw(snap, sim.t)  # the final state (an interrupted run draws it when it ends)
+        if self.vtk and self.status != "interrupted" and (not self.vtk.entries or self.vtk.entries[-1][0] < sim.t - 1e-9):
+            self.vtk.frame(snap, sim.t)
         wall = self.wall()
         io.write_csv(self.run_dir / "timeseries.csv", self.rows, self.mets.columns)
         summary = self.summary(snap, wall)
@@ -303,6 +315,7 @@ class _Run:
                 if paths:
                     render.save_gif(self.run_dir / f"{f}.gif", paths)
         io.write_json(self.run_dir / "summary.json", summary)
+        report.write(self.run_dir, summary, self.cfg.as_dict())
         if renderer:
             renderer.close()
         self._report(summary, wall)
@@ -327,7 +340,8 @@ class _Run:
                    **head, "walls": len(self.scene.walls), "wall_time_s": wall, "first_step_s": self.t_first_step,
                    "mean_dt_s": sim.t / max(1, sim.step_count),
                    "wall_s_per_simulated_s": wall / sim.t if sim.t > 0 else None,
-                   **stats, "renderer": self.renderer.backend if self.renderer else None}
+                   **stats, "renderer": self.renderer.backend if self.renderer else None,
+                   "frame_times_s": list(self.frame_t), "vtk_frames": len(self.vtk.entries) if self.vtk else 0}
         summary.update(self.mets.summary(self.rows, snap))
         return summary
 

@@ -73,7 +73,7 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
           choices=("incremental", "paper")),
         P("pressure_gradient", "corrected", str, "-",
           "corrected: L_i sum V (p_j - p_i) gW (exact for linear p; Bonet & Lok 1999); symmetric: "
-          "sum m (p_i + p_j)/rho^2 gW (the paper, momentum-conserving)", choices=("corrected", "symmetric")),
+          "sum m (p_i + p_j)/rho^2 gW (the paper, momentum-conserving)", choices=("corrected", "symmetric", "stabilised")),
         P("velocity_gradient", "corrected", str, "-",
           "grad u for the shear rate: corrected (L_i sum V (u_j - u_i) gW: exact for linear u, also where "
           "the free surface or a thin layer truncates the kernel) or plain (method.md eq. (21))",
@@ -109,6 +109,8 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("rest_min_time", 0.5, float, "s", "never at rest before this time", lo=0.0, hi=1e4),
         P("frame_interval", 0.1, float, "s", "simulated time between frames (0 = no frames)", lo=0.0, hi=1e4),
         P("frame_times", [], list, "s", "extra frame times (e.g. the paper's figure times)"),
+        P("vtk_interval", 0.0, float, "s", "simulated time between VTK frames for ParaView (0 = none)",
+          lo=0.0, hi=1e4),
         P("fields", ["velocity", "pressure", "shear_rate"], list, "-", "fields to render"),
         P("resolution", [960, 540], list, "px", "frame size (width, height)", length=2),
         P("gif", True, bool, "-", "assemble a GIF per field"),

@@ -66,6 +66,14 @@ def test_coarse_slump_end_to_end(tmp_path):
     resolved = json.loads((d / "config.json").read_text())
     assert resolved["numerics"]["dx"] == dx and resolved["material"]["yield_stress"] == 56.3
     assert resolved["derived"]["fluid_particles"] == s["particles"]
+    # the report: the measures and the analytic reference as in the summary, the files it links there
+    from test_report import check_report
+
+    page = check_report(d)
+    shown = {src for src, *_ in page.nums}
+    assert {"summary:final_spread_m", "summary:T500_s", "summary:analytic_spread_2d_m",
+            "summary:spread_relative_difference"} <= shown
+    assert {"spread_vs_time.png", "velocity.gif", f"frames/velocity_{len(frames) - 1:04d}.png"} <= set(page.links)
 
 
 def _main(args, env=None, timeout=300):
