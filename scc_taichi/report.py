@@ -90,6 +90,7 @@ table{border-collapse:collapse;margin:6px 0}td,th{border:1px solid #ddd;padding:
 td.n{text-align:right;font-variant-numeric:tabular-nums}.status{font-weight:bold;padding:6px 10px;display:inline-block}
 .ok{background:#e3f4e3}.bad{background:#fbe3e3}.note{color:#555;font-size:.92em}
 img{max-width:100%}figure{display:inline-block;margin:4px;vertical-align:top}figcaption{font-size:.9em;color:#444}
+.cols{display:flex;gap:28px;flex-wrap:wrap;align-items:flex-start}
 .frames img{width:340px}.gifs img{width:520px}"""
 
 
@@ -175,7 +176,7 @@ def page(run_dir: Path, summary: dict, config: dict) -> str:
     if summary.get("message"):
         out.append(f'<p class="bad" data-message="1">{html.escape(summary["message"])}</p>')
 
-    out.append("<h2>Mix and numerics</h2>")
+    out.append('<h2>Mix and numerics</h2><div class="cols">')
     items = [(lab, _num(f"config:material.{k}", mat.get(k)), u) for k, (lab, u) in MATERIAL.items() if k in mat]
     out.append(_table(("material", "value", "unit"), items))
     items = []
@@ -187,8 +188,9 @@ def page(run_dir: Path, summary: dict, config: dict) -> str:
     items += [(lab, _num(f"summary:{k}", summary.get(k), s), u) for k, (lab, u, s) in RUN_FIGURES.items()
               if k in summary]
     out.append(_table(("numerics and run", "value", "unit"), items))
+    out.append("</div>")
 
-    out.append("<h2>Measures</h2>")
+    out.append('<h2>Measures and the analytic reference</h2><div class="cols">')
     items = [(lab, _num(f"summary:{k}", summary[k], s), u) for k, (lab, u, s) in MEASURES.items()
              if k in summary and not isinstance(summary[k], (list, dict, bool))]
     if "bars" in summary:
@@ -196,8 +198,8 @@ def page(run_dir: Path, summary: dict, config: dict) -> str:
     out.append(_table(("measure", "value", "unit"), items) if items else "<p>none</p>")
     ref = [(lab, _num(f"summary:{k}", summary[k], s), u) for k, (lab, u, s) in REFERENCE.items() if k in summary]
     if ref:
-        out.append("<h2>Analytic reference</h2>")
-        out.append(_table(("reference", "value", "unit"), ref))
+        out.append(_table(("analytic reference", "value", "unit"), ref))
+    out.append("</div>")
     out.append("<h2>EN 206 classes</h2>")
     out.append(_classes(summary, config))
 
