@@ -67,24 +67,6 @@ class _Signals:
         return False
 
 
-NU_AT_REST_MIN = 1e-3  # m^2/s: below it a resting free surface is not stable (benchmarks.projection_modes)
-
-
-def low_viscosity_notice(cfg) -> str:
-    """One line for a Newtonian liquid thin enough that a free surface at rest goes unstable."""
-    m = cfg.material
-    nu = m.plastic_viscosity / m.density
-    if m.yield_stress > 0 or nu >= NU_AT_REST_MIN:
-        return ""
-    head = f"notice: nu = mu_p / rho = {nu:.2g} m^2/s is below {NU_AT_REST_MIN:g} m^2/s (README, 'Known limits'): "
-    if cfg.numerics.pressure_gradient == "corrected":
-        return head + ("too thin to damp the free-surface mode of the corrected pressure gradient, expect a blow-up "
-                       "after a few hundred steps; flows run with numerics.pressure_gradient = symmetric and "
-                       "numerics.negative_pressure = clamp, as configs/dam_break.json does")
-    return head + ("with the symmetric pressure gradient flows run (the dam break is validated), but a free surface "
-                   "at rest is not held")
-
-
 def run(cfg, out_root: str | None = None, log=_say, resume_dir: str | Path | None = None) -> RunResult:
     """Run a config into a new folder under ``out_root`` or, with ``resume_dir``, go on from the
     checkpoint in that folder (written every ``run.checkpoint_interval`` simulated seconds, and on
@@ -138,9 +120,6 @@ class _Run:
         sim, cfg = self.sim, self.cfg
         self.log(f"scc-taichi: {cfg.scene_type}, {sim.state.n_fluid} particles, dx = {cfg.numerics.dx * 1e3:g} mm "
                  f"-> {self.run_dir}")
-        note = low_viscosity_notice(cfg)
-        if note:
-            self.log(note)
         self.mets = metrics.for_scene(cfg, self.scene, sim)
         self._set_up_frames()
         self.vtk_ts = _interval_times(self.r.vtk_interval, self.r.t_end)

@@ -71,9 +71,11 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("projection", "incremental", str, "-",
           "incremental: u* carries -grad p^n and the PPE corrects it (Goda 1979); paper: u* = u^n + dt g",
           choices=("incremental", "paper")),
-        P("pressure_gradient", "corrected", str, "-",
-          "corrected: L_i sum V (p_j - p_i) gW (exact for linear p; Bonet & Lok 1999); symmetric: "
-          "sum m (p_i + p_j)/rho^2 gW (the paper, momentum-conserving)", choices=("corrected", "symmetric", "stabilised")),
+        P("pressure_gradient", "stabilised", str, "-",
+          "stabilised: the corrected gradient plus the symmetric form's surface term on p's departure from "
+          "its local linear fit (method.md eq. (22b): exact for linear p, a projection that no mode outgrows); "
+          "corrected: L_i sum V (p_j - p_i) gW (Bonet & Lok 1999); symmetric: sum m (p_i + p_j)/rho^2 gW "
+          "(the paper)", choices=("stabilised", "corrected", "symmetric")),
         P("velocity_gradient", "corrected", str, "-",
           "grad u for the shear rate: corrected (L_i sum V (u_j - u_i) gW: exact for linear u, also where "
           "the free surface or a thin layer truncates the kernel) or plain (method.md eq. (21))",
@@ -81,9 +83,9 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("shifting", "fickian", str, "-",
           "particle shifting: fickian (Lind et al. 2012; Skillen et al. 2013) or none (the paper)",
           choices=("fickian", "none")),
-        P("negative_pressure", "keep", str, "-",
-          "keep the PPE's pressure, or clamp it at 0 (the mix takes no tension: thin films and fast "
-          "fronts stay stable)", choices=("keep", "clamp")),
+        P("negative_pressure", "clamp", str, "-",
+          "clamp the PPE's pressure at 0 (the mix takes no tension: thin jets, films and fast fronts stay "
+          "stable), or keep it", choices=("clamp", "keep")),
         P("ppe_tol", 1e-5, float, "-", "PPE CG relative residual tolerance", lo=1e-12, hi=0.1),
         P("ppe_max_iter", 1000, int, "-", "PPE CG iteration limit", lo=1, hi=100000),
         P("visc_tol", 1e-5, float, "-", "implicit viscous CG relative residual tolerance", lo=1e-12, hi=0.1),

@@ -34,13 +34,15 @@ from .policy import PreconditionerPolicy
 from .precond import DEFLATED, DEFLATION_CELLS, PRECONDITIONERS, SSOR, SSOR_DEFLATED
 
 # what set a step's dt (next_dt; 'initial': the first step's)
-DT_BOUNDS = ("dt_max", "growth", "wall_clear", "cfl", "cfl_wall", "force", "viscous", "fixed", "initial")
+DT_BOUNDS = ("dt_max", "growth", "wall_clear", "cfl", "cfl_wall", "force", "viscous", "surface_wave", "fixed",
+             "initial")
 STAGES = ("neighbours", "viscous", "ppe_assembly", "ppe_solve", "rest")  # timed parts of a step, in order
 DT_GROWTH = 1.25        # largest ratio dt_{n+1} / dt_n (section 8)
 N_MIN_FRACTION = 0.75   # N_min as a fraction of the full lattice's neighbour count at h_0 (section 2)
 VISC_MAX_ITER = 2000    # the viscous CG's iteration limit
 SHIFT_A = 2.0           # A in D = A h U dt of the Fickian shift (eq. (43))
 SHIFT_MAX = 0.1         # the largest shift of a step, in dx
+WAVE_FACTOR = 0.02      # C_w of the surface-wave bound dt <= C_w sqrt(h_0 / g) (eq. (49), measured on resting water)
 
 
 class SolverError(RuntimeError):
@@ -99,7 +101,8 @@ class ISPH:
         # the scheme, fixed for the run (compile-time in the kernels)
         self.implicit = num.viscous == "implicit"
         self.incremental = num.projection == "incremental"
-        self.p_corrected = num.pressure_gradient == "corrected"
+        self.p_corrected = num.pressure_gradient in ("corrected", "stabilised")
+        self.p_stabilised = num.pressure_gradient == "stabilised"
         self.u_corrected = num.velocity_gradient == "corrected"
         self.repulsive = num.wall_model == "repulsive"
         self.clamp = num.negative_pressure == "clamp"
@@ -123,6 +126,11 @@ class ISPH:
         st.load(scene.fluid, scene.velocity, scene.pressure)
         self.t = 0.0
         self.step_count = 0
+        # the surface-wave bound (eq. (49)) holds where viscosity does not damp a wave of the
+        # particle scale: nu_p below sqrt(g) (h_0 / pi)^(3/2)
+        g_abs = float(np.linalg.norm(self.g))
+        nu_c = math.sqrt(g_abs) * (self.h0 / math.pi) ** 1.5
+        self.wave_dt = WAVE_FACTOR * math.sqrt(self.h0 / g_abs) if g_abs > 0 and self.mu_p / self.rho < nu_c else math.inf
         self.dt = self.initial_dt()
         self.last = None
         self.cg_shortfalls = {"pressure": 0, "viscous": 0}
@@ -557,24 +565,47 @@ class ISPH:
             self.state.u[i] -= dt * self.acc[i]
         self._move_f(dt)
 
+    @ti.kernel
+    def pressure_acceleration(self):
+        """acc = grad p / rho of the current pressure, eq. (22) or (22b) (for tests and diagnostics)."""
+        self._pressure_accel_f(0.0)
+
     @ti.func
     def _pressure_accel_f(self, inc):
         """acc_i = (grad q / rho)_i for q = p - inc p_old, either corrected (eq. (22)):
         (1/rho) L_i sum_k V (q_k - q_i) gW_ik, exact for linear q (Bonet & Lok 1999), or
-        symmetric (the paper, eq. (22)): sum_k m (q_i + q_k) / rho^2 gW_ik."""
+        symmetric (the paper, eq. (22)): sum_k m (q_i + q_k) / rho^2 gW_ik, or stabilised (the
+        default, eq. (22b)): the corrected gradient plus (2/rho) (sum_k V gW_ik) (q_i - qbar_i),
+        qbar_i the value at x_i of the local linear fit (weights -r_ik . gW_ik), zero for a linear q."""
         c = self.mass / (self.rho * self.rho)
         for i in range(self.state.n_fluid):
             gp = ti.Vector([0.0, 0.0])
             qi = self.state.p[i] - inc * self.p_old[i]
+            sg = ti.Vector([0.0, 0.0])
+            so = 0.0
+            soq = 0.0
+            sor = ti.Vector([0.0, 0.0])
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
                 qj = self.state.p[j] - inc * self.p_old[j]
+                g = self.nbrs.gw[i, k]
                 if ti.static(self.p_corrected):
-                    gp += (self.V / self.rho) * (qj - qi) * self.nbrs.gw[i, k]
+                    gp += (self.V / self.rho) * (qj - qi) * g
                 else:
-                    gp += c * (qi + qj) * self.nbrs.gw[i, k]
+                    gp += c * (qi + qj) * g
+                if ti.static(self.p_stabilised):
+                    rij = self.state.x[i] - self.state.x[j]
+                    om = -rij.dot(g)
+                    sg += self.V * g
+                    so += om
+                    soq += om * (qj - qi)
+                    sor += om * rij
             if ti.static(self.p_corrected):
                 gp = self.nbrs.Lc[i] @ gp
+            if ti.static(self.p_stabilised):
+                if so > 0.0:
+                    d = -(soq + self.rho * sor.dot(gp)) / so  # q_i - qbar_i
+                    gp += (2.0 / self.rho) * d * sg
             self.acc[i] = gp
 
     @ti.func
@@ -633,7 +664,7 @@ class ISPH:
             dt = min(dt, num.force_factor * math.sqrt(self.h0 / g))
         if not self.implicit:
             dt = min(dt, self.viscous_bound(max(self.mu0 if self.tau_y > 0 else self.mu_p, self.mu_p)))
-        return dt
+        return min(dt, self.wave_dt)
 
     def viscous_bound(self, mu_max: float) -> float:
         """The explicit viscous step's bound dt <= f rho h_0^2 / mu_max (eq. (42))."""
@@ -665,6 +696,8 @@ class ISPH:
             cand["force"] = num.force_factor * math.sqrt(h / a)
         if not self.implicit and max_mu > 0:
             cand["viscous"] = self.viscous_bound(max_mu)
+        if self.wave_dt < math.inf:
+            cand["surface_wave"] = self.wave_dt
         self.dt_bound = min(cand, key=cand.get)  # the first of equals: dt_max, then growth, ...
         return cand[self.dt_bound]
 

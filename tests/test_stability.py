@@ -1,0 +1,113 @@
+"""The default scheme where methods fail: the projection's spectrum (method.md eq. (22b)), thin
+liquids at rest (the surface-wave bound (49)) and steps made smaller."""
+import math
+
+import numpy as np
+import pytest
+
+from conftest import TABLE1, WATER, fresh_taichi, make_config
+from scc_taichi import scenes
+from scc_taichi.solver import ISPH, SolverError
+
+TANK = {"type": "tank", "width": 0.1, "fluid_height": 0.1, "wall_height": 0.12}
+
+
+def _sim(material=WATER, **numerics):
+    fresh_taichi()
+    cfg = make_config(TANK, material, {"dx": 0.004, **numerics})
+    return ISPH(cfg, scenes.build(cfg))
+
+
+def _max_speed_over(sim, t_end):
+    """The largest particle speed over the second half of [t, t_end]; a failure is returned as its message."""
+    late, t_half = 0.0, 0.5 * (sim.t + t_end)
+    try:
+        while sim.t < t_end - 1e-12:
+            info = sim.step()
+            if sim.t >= t_half:
+                late = max(late, info.max_speed)
+    except SolverError as e:
+        return str(e)
+    return late
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.15])
+def test_the_stabilised_projection_grows_no_mode(jitter):
+    """K = -A^-1 D G of the resting water column (25 x 25 particles, free-surface rows Dirichlet):
+    with (22b) every eigenvalue lies in [0, 2) (no mode grows, whatever dt), also with the particles
+    jittered by 0.15 dx; the corrected gradient has eigenvalues below 0 on the layer under the
+    surface (measured -0.0064 / -0.019), which the incremental step grows by 1 + sqrt(-lambda)."""
+    from benchmarks.projection_modes import operators
+
+    sim = _sim()
+    if jitter:
+        x = sim.state.x.to_numpy()
+        nf = sim.state.n_fluid
+        x[:nf] += jitter * 0.004 * np.random.default_rng(1).standard_normal((nf, 2))
+        sim.state.x.from_numpy(x)
+    lam = {}
+    for grad in ("stabilised", "corrected"):
+        D, G, A, fs = operators(sim, grad)
+        Ii = ~fs
+        K = -np.linalg.solve(A[np.ix_(Ii, Ii)], D[Ii]) @ G[:, Ii]
+        lam[grad] = np.linalg.eigvals(K)
+    assert lam["stabilised"].real.min() > -1e-4, lam["stabilised"].real.min()   # measured >= 0 (1e-7 rounding)
+    assert lam["stabilised"].real.max() < 1.3, lam["stabilised"].real.max()      # measured 1.05 / 1.11
+    assert lam["corrected"].real.min() < -3e-3                                   # the defect it mends
+
+
+def test_the_stabilised_gradient_is_exact_for_a_linear_pressure():
+    """(22b) adds nothing to a linear field: grad p / rho of p = a + b.x (images included) is
+    b / rho at every particle, the top layers (truncated support) included, to rounding."""
+    sim = _sim()
+    sim.find_neighbours()
+    nf = sim.state.n_fluid
+    x = sim.state.x.to_numpy()[: nf + sim.state.n_img[None]]
+    b = np.array([300.0, -9810.0])
+    p = sim.state.p.to_numpy()
+    p[: len(x)] = 500.0 + x @ b
+    sim.state.p.from_numpy(p)
+    sim.p_old.from_numpy(np.zeros_like(p))
+    sim.pressure_acceleration()
+    acc = sim.acc.to_numpy()
+    err = np.abs(acc[:nf] - b / sim.rho).max() / (np.linalg.norm(b) / sim.rho)
+    assert err < 1e-4, err
+
+
+def test_water_at_rest_holds_with_the_default_scheme():
+    """A resting 0.1 m water column, default numerics, 1 s: the surface-wave bound (49) sets dt
+    (0.44 ms at 4 mm), the largest speed stays below 1e-4 sqrt(g H) (measured 2.8e-6 m/s at 1 s,
+    3.1e-5 at 10 s) and the pressure within 2 % of hydrostatic below the top two layers."""
+    sim = _sim()
+    assert sim.dt == pytest.approx(0.02 * math.sqrt(sim.h0 / 9.81), rel=1e-6)
+    late = _max_speed_over(sim, 1.0)
+    assert not isinstance(late, str), late
+    assert late < 1e-4 * math.sqrt(9.81 * 0.1), late
+    assert sim.dt_bounds["surface_wave"] > 0.9 * sim.step_count
+    snap = sim.snapshot()
+    x, p = snap["x"], snap["p"]
+    ys = x[snap["fs"].astype(bool), 1].mean()
+    below = x[:, 1] < ys - 1.5 * 0.004
+    exact = 1000 * 9.81 * (ys - x[below, 1])
+    assert (np.abs(p[below] - exact) / exact).max() < 0.02
+
+
+def test_the_surface_wave_bound_only_binds_thin_liquids():
+    """nu_c = sqrt(g) (h_0 / pi)^(3/2) (1.9e-4 m^2/s at 4 mm): water and 0.05 Pa s take the bound,
+    0.5 Pa s and every SCC mix (the text mix's 4 Pa s included) do not."""
+    assert _sim().wave_dt < 1e-3
+    assert _sim(dict(WATER, plastic_viscosity=0.05)).wave_dt < 1e-3
+    assert math.isinf(_sim(dict(WATER, plastic_viscosity=0.5)).wave_dt)
+    assert math.isinf(_sim(dict(TABLE1, plastic_viscosity=4.0, yield_stress=200.0)).wave_dt)
+
+
+@pytest.mark.slow
+def test_a_smaller_step_does_not_blow_up_water():
+    """The defect of the corrected gradient: a fixed dt of 0.25 ms (a quarter of the bound) blows
+    the resting column up within 0.3 s (the mode grows per step); the default scheme holds it."""
+    fixed = {"dt_fixed": 2.5e-4}
+    late = _max_speed_over(_sim(**fixed), 0.3)
+    assert not isinstance(late, str), late
+    assert late < 1e-4 * math.sqrt(9.81 * 0.1), late
+    bad = _max_speed_over(_sim(pressure_gradient="corrected", **fixed), 0.3)
+    assert isinstance(bad, str) or bad > 1e-2, bad
