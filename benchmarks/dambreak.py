@@ -2,11 +2,12 @@
 
     python -m benchmarks.dambreak        # writes benchmarks/results/dambreak.json
 
-configs/dam_break.json (water, a = 0.1 m, column 2a, tank 4a, free-slip walls, the paper's
-symmetric pressure gradient, negative pressure clamped) at dx = 5, 4 and 2 mm to t_end = 0.3 s,
-and, at 4 mm, with the scheme the slump uses (corrected gradient, negative pressure kept): how
-far each gets, and the front against the experiment (Fig. 3, n^2 = 2, a = 2.25 in; the values as
-digitised for PySPH's dam-break example).
+configs/dam_break.json (water, a = 0.1 m, column 2a, tank 4a, free-slip walls, the default scheme:
+the stabilised pressure gradient (method.md eq. (22b)), negative pressure clamped, the surface-wave
+bound (49)) at dx = 5, 4 and 2 mm to t_end = 0.3 s, and, at 4 mm, with the paper's symmetric
+pressure gradient and with the paper's negative pressures kept: how far each gets, and the front against the experiment (Fig. 3, n^2 = 2,
+a = 2.25 in; the values as digitised for PySPH's dam-break example). The mean |lead| over
+T = 0.83-2.55 (the experiment's points before the front reaches the end wall) is the figure.
 """
 import sys
 import time
@@ -16,8 +17,8 @@ import numpy as np
 from ._common import ROOT, machine, table, write
 
 CASES = [("config, dx 5 mm", ["numerics.dx=0.005"]), ("config, dx 4 mm", []), ("config, dx 2 mm", ["numerics.dx=0.002"]),
-         ("slump scheme (corrected gradient, p < 0 kept), dx 4 mm",
-          ["numerics.pressure_gradient=corrected", "numerics.negative_pressure=keep"])]
+         ("symmetric gradient (the paper's), dx 4 mm", ["numerics.pressure_gradient=symmetric"]),
+         ("negative pressure kept (the paper's), dx 4 mm", ["numerics.negative_pressure=keep"])]
 
 
 def run_case(label, sets):
@@ -55,6 +56,8 @@ def run_case(label, sets):
             row[key] = None
     wall_T = next((t for t, z in zip(T, Z) if z >= 4.0 - 1.01 * cfg.numerics.dx / a), None)
     row["T_front_at_wall"] = wall_T
+    leads = [row.get(f"lead_at_T{t:g}") for t, _ in MARTIN_MOYCE if t <= 2.6]
+    row["mean_abs_lead"] = float(np.mean(np.abs(leads))) if None not in leads else None
     return row
 
 
@@ -66,7 +69,7 @@ def main(argv=None):
     rows = [run_case(label, sets) for label, sets in CASES]
     exp = {"case": "Martin & Moyce (1952)", **{f"Z_at_T{t:g}": z for t, z in MARTIN_MOYCE}, "T_front_at_wall": 3.345}
     cols = ["case", "particles", "status", "T_reached", "steps", "wall_s"] + \
-        [f"Z_at_T{t:g}" for t, _ in MARTIN_MOYCE] + ["T_front_at_wall", "wall_corrections"]
+        [f"Z_at_T{t:g}" for t, _ in MARTIN_MOYCE] + ["T_front_at_wall", "mean_abs_lead", "wall_corrections"]
     print(table(rows + [exp], cols))
     for r in rows:
         leads = [f"{100 * r[f'lead_at_T{t:g}']:+.1f} %" for t, _ in MARTIN_MOYCE if r.get(f"lead_at_T{t:g}") is not None]

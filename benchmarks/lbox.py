@@ -20,7 +20,7 @@ def one(label, sets, base="lbox_coarse"):
     from ._common import ROOT
 
     cfg = config.load(ROOT / "configs" / f"{base}.json",
-                      ["run.render=false", "run.progress_interval=0", "run.t_end=20", *sets])
+                      ["run.render=false", "run.vtk_interval=0", "run.progress_interval=0", "run.t_end=20", *sets])
     res = app.run(cfg, str(ROOT / "outputs" / "benchmarks"), log=lambda *a: None)
     s = res.summary
     return {"case": label, "config": base, "dx_mm": cfg.numerics.dx * 1e3, "particles": s["particles"],

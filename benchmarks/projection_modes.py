@@ -6,14 +6,14 @@
    t = 0), the solver's own neighbour table gives the three operators of the projection as
    matrices (numpy, homogeneous parts: images carry their source's pressure and A u_src):
    D (divergence, the PPE's source), A (the Shao-Lo Laplacian, the PPE's matrix, free-surface
-   rows Dirichlet) and G (the pressure gradient: corrected = the default, plain difference, or
-   symmetric = the paper's). With s = dt p, one incremental step at fixed positions is the linear
+   rows Dirichlet) and G (the pressure gradient: stabilised = the default (method.md eq. (22b)),
+   corrected, plain difference, or symmetric = the paper's). With s = dt p, one incremental step at fixed positions is the linear
    map  u* = u - G s,  ds = -A^-1 D u*,  u' = u* - G ds,  s' = s + ds.  It is stable only if the
    eigenvalues lambda of K = -A^-1 D G lie in [0, 2): a mode with lambda < 0 grows by about
    1 + sqrt(|lambda|) per step, whatever dt. (The paper's non-incremental form, u' = (I + G A^-1 D) u,
    grows by 1 - lambda.) Reported per gradient form: the range of lambda, the spectral radius of
    both maps, and where the worst mode lives.
-2. The same three forms in the solver with the particles held in place (positions put back after
+2. Three of the forms in the solver with the particles held in place (positions put back after
    every step, no shifting): growth of the largest speed per step over 240 steps.
 3. The column at rest for 10 s (the full solver, default numerics) against the fluid's viscosity:
    water (1 mPa s) to the Table 1 mix. Blow-up time, or the largest speed of the last 5 s.
@@ -50,10 +50,14 @@ def operators(sim, gradient: str):
     nn, nbr, gw, F = nb.nn.to_numpy(), nb.nbr.to_numpy(), nb.gw.to_numpy(), nb.F.to_numpy()
     Lc, src, Arule = nb.Lc.to_numpy(), st.src.to_numpy(), st.A.to_numpy()
     fs = st.fs.to_numpy().astype(bool)
+    xs = st.x.to_numpy()
     V, rho, m = sim.V, sim.rho, sim.mass
     D = np.zeros((nf, 2 * nf))
     G = np.zeros((2 * nf, nf))
     A = np.zeros((nf, nf))
+    Om = np.zeros((nf, nf))     # omega_ik of (22b), by source
+    OR = np.zeros((nf, 2))      # sum omega r_ij
+    SG = np.zeros((nf, 2))      # sum V G_ij
     for i in range(nf):
         gp = np.zeros((2, nf))
         for k in range(nn[i]):
@@ -65,13 +69,22 @@ def operators(sim, gradient: str):
             w = -2.0 * m * F[i, k] / rho**2           # (A p)_i = sum w (p_i - p_j)
             A[i, i] += w
             A[i, s] -= w
+            rij = xs[i] - xs[j]
+            om = -rij @ g
+            Om[i, s] += om
+            OR[i] += om * rij
+            SG[i] += V * g
             if gradient == "symmetric":
                 gp[:, s] += (m / rho**2) * g
                 gp[:, i] += (m / rho**2) * g
             else:
                 gp[:, s] += (V / rho) * g
                 gp[:, i] -= (V / rho) * g
-        G[2 * i:2 * i + 2] = Lc[i] @ gp if gradient == "corrected" else gp
+        G[2 * i:2 * i + 2] = Lc[i] @ gp if gradient in ("corrected", "stabilised") else gp
+    if gradient == "stabilised":  # (22b): + (2/rho) SG_i (q_i - qbar_i), qbar from the omega-weighted linear fit
+        so = Om.sum(axis=1)
+        Pi = Om / so[:, None] + rho * np.einsum("ia,iaj->ij", OR / so[:, None], G.reshape(nf, 2, nf))
+        G = G + (2.0 / rho) * (np.repeat(np.eye(nf), 2, axis=0) * SG.reshape(-1)[:, None]) @ (np.eye(nf) - Pi)
     return D, G, A, fs
 
 
@@ -102,7 +115,7 @@ def part1():
     # particles farther than the support radius from the walls (the matrices leave out the images'
     # hydrostatic offsets), free-surface rows included
     far = (x[:, 0] > sim.R) & (x[:, 0] < 0.1 - sim.R) & (x[:, 1] > sim.R)
-    for grad in ("corrected", "plain", "symmetric"):
+    for grad in ("stabilised", "corrected", "plain", "symmetric"):
         D, G, A, fs = operators(sim, grad)
         r, v, I = spectrum(D, G, A, fs)
         xi = x[I]
@@ -121,7 +134,7 @@ def part2():
 
     runtime.init("cpu", "f32")
     rows = []
-    for grad in ("corrected", "symmetric"):
+    for grad in ("stabilised", "corrected", "symmetric"):
         sim = _sim(numerics={"pressure_gradient": grad, "shifting": "none", "sort_every": 100000})
         x0 = sim.state.x.to_numpy()
         speeds = []
@@ -176,7 +189,7 @@ def main(argv=None):
     print("1. projection spectrum at fixed positions (4 mm resting water column, 600 interior particles)")
     print(table(p1, ["gradient", "lambda_min", "lambda_max", "modes_lambda_below_0", "growth_per_step_incremental",
                      "growth_per_step_paper", "worst_mode_depth_dx", "hydrostatic_error_over_g"]))
-    print("   worst mode (corrected), x of its largest entries [mm]:", p1[0]["worst_mode_x_mm"])
+    print("   worst mode (corrected), x of its largest entries [mm]:", p1[1]["worst_mode_x_mm"])
     p2 = part2()
     print("2. the solver with the particles held in place")
     print(table(p2, ["gradient", "steps", "max_speed_first_step", "max_speed_end", "growth_per_step_second_half",

@@ -1,28 +1,44 @@
-"""Stability map: fixed time step (a multiple of the CFL step) against mu_0/mu_p, explicit and
-implicit viscous step, on the slump in full flow.
+"""Stability maps of the slump: the mixes (mu_p x tau_y) and the time step.
 
-    python -m benchmarks.stability        # writes benchmarks/results/stability.{json,csv,png}
+    python -m benchmarks.stability            # both parts
+    python -m benchmarks.stability mix        # the mix map: benchmarks/results/stability.{json,csv,png}
+    python -m benchmarks.stability dt         # the time-step map: benchmarks/results/stability_dt.{json,csv,png}
 
-Each case starts from the same state: the default slump at dx = 6 mm run (adaptively, implicit)
-to t = 0.3 s, when the concrete is slumping at ~0.5 m/s under the rising cone. It then takes
-``STEPS`` steps at the fixed dt = m * dt_CFL, dt_CFL = C h_0 / sqrt(g H) (C = 0.2, H the cone
-height: the CFL step at the free-fall speed of the fill), with mu_0 = r mu_p. A case is stable
-when the solver's watchdog (NaN/Inf, domain exit, CG failure) stays silent and the largest speed
-stays below 2 sqrt(g H); it drifted when the speed passed 2 sqrt(g H) but stayed below 10 sqrt(g H),
-and diverged past that or on the watchdog. (Drift is what very small steps do here: a free-surface
-particle (p = 0 row) gains ~0.02 m/s per step whatever dt, from the approximate projection that
-each step repeats; at dt = 5e-8 s that is 4e5 m/s^2.) The explicit step's bound dt <= 0.125 rho h_0^2 / mu_0 is drawn on the
-map.
+1. The mix map. configs/slump.json (default numerics) over plastic viscosity mu_p x yield stress
+   tau_y, each cell one run of the app (its own process, ``MIX_WORKERS`` at a time): at 4 mm the
+   whole grid to rest or ``T_END_4MM``; at 2 mm the grid's corners, middle and the paper's text mix
+   (4 Pa s, 200 Pa) to ``T_END_2MM`` (the collapse, where runs blow up). A Newtonian cell (tau_y = 0)
+   never comes to rest: it runs ``T_NEWTONIAN`` s on a floor of ``FLOOR_NEWTONIAN`` m a side. Each
+   cell: rest / t_end / failed (the solver's message), the simulated time, the spread and, with a
+   yield stress, its difference from the plane analytic spread (method.md eq. (45)).
+2. The time-step map. Each case starts from the same state: the default slump at dx = 6 mm run
+   (adaptively) to t = 0.3 s, when the concrete is slumping at ~0.5 m/s under the rising cone. It
+   then takes ``STEPS`` steps at the fixed dt = m * dt_CFL, dt_CFL = C h_0 / sqrt(g H) (C = 0.2, H
+   the cone height), with mu_0 = r mu_p, explicit and implicit viscous step. A case is stable when
+   the solver's watchdog (NaN/Inf, domain exit, CG failure) stays silent and the largest speed
+   stays below 2 sqrt(g H); it drifted when the speed passed 2 sqrt(g H) but stayed below
+   10 sqrt(g H), and diverged past that or on the watchdog. The explicit step's bound
+   dt <= 0.125 rho h_0^2 / mu_0 is drawn on the map.
 """
 import csv
 import math
 import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 
 import numpy as np
 
 from ._common import RESULTS, ROOT, machine, table, write
 
 CONFIG = ROOT / "configs" / "slump.json"
+MU_P = [4.0, 10.0, 30.0, 100.0, 150.0]     # Pa s: the range of real SCC mixes
+TAU_Y = [0.0, 50.0, 100.0, 200.0, 250.0]   # Pa
+CELLS_2MM = [(4.0, 0.0), (4.0, 250.0), (150.0, 0.0), (150.0, 250.0), (30.0, 100.0), (4.0, 200.0)]
+T_END_4MM, T_END_2MM = 30.0, 3.0
+T_NEWTONIAN, FLOOR_NEWTONIAN = 3.0, 2.0
+MIX_WORKERS = 2
 DX = 0.006
 T_START = 0.3
 STEPS = 300
@@ -114,7 +130,103 @@ def plot(rows, dt_cfl, path):
     plt.close(fig)
 
 
+def mix_cell(dx: float, mu_p: float, tau_y: float) -> dict:
+    """One cell of the mix map: the app's run of configs/slump.json with this mix (in a worker process)."""
+    from scc_taichi import app, config, runtime
+
+    runtime.init("cpu", "f32")
+    sets = [f"numerics.dx={dx}", f"material.plastic_viscosity={mu_p}", f"material.yield_stress={tau_y}",
+            "run.render=false", "run.progress_interval=0", "run.checkpoint_interval=0", "run.vtk_interval=0",
+            f"run.t_end={T_END_4MM if dx > 0.003 else T_END_2MM}"]
+    if tau_y == 0:
+        sets += [f"run.t_end={min(T_NEWTONIAN, T_END_4MM if dx > 0.003 else T_END_2MM)}",
+                 f"scene.floor_half_length={FLOOR_NEWTONIAN}"]
+    cfg = config.load(CONFIG, sets)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        res = app.run(cfg, tmp, log=lambda *a: None)
+    s = res.summary
+    return {"dx_mm": dx * 1e3, "mu_p": mu_p, "tau_y": tau_y, "status": s["status"], "t_s": s["time_s"],
+            "steps": s["steps"], "spread_m": s.get("final_spread_m"), "analytic_m": s.get("analytic_spread_2d_m"),
+            "difference": s.get("spread_relative_difference") if tau_y > 0 else None,
+            "T500_s": s.get("T500_s"), "wall_corrections": s.get("wall_corrections"),
+            "wall_s": time.perf_counter() - t0, "message": s.get("message", "")}
+
+
+def mix_map() -> list[dict]:
+    cells = [(0.004, m, t) for m in MU_P for t in TAU_Y] + [(0.002, m, t) for m, t in CELLS_2MM]
+    with ProcessPoolExecutor(MIX_WORKERS, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(mix_cell, *c) for c in cells]
+        rows = []
+        for f in futures:
+            rows.append(f.result())
+            r = rows[-1]
+            print(f"  {r['dx_mm']:g} mm, {r['mu_p']:g} Pa s, {r['tau_y']:g} Pa: {r['status']} at {r['t_s']:.2f} s, "
+                  f"spread {r['spread_m']}, difference {r['difference']}, {r['wall_s']:.0f} s wall", flush=True)
+    return rows
+
+
+def plot_mix(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharey=True)
+    colour = {"rest": "tab:green", "t_end": "tab:blue", "failed": "tab:red"}
+    for ax, dx in zip(axes, (4.0, 2.0)):
+        for r in rows:
+            if r["dx_mm"] != dx:
+                continue
+            ax.scatter(r["mu_p"], r["tau_y"], s=260, c=colour.get(r["status"], "grey"),
+                       marker="x" if r["status"] == "failed" else "o", alpha=0.8)
+            label = f"{r['t_s']:.1f} s"
+            if r["difference"] is not None and r["status"] != "failed":
+                label += f"\n{100 * r['difference']:+.1f} %"
+            ax.annotate(label, (r["mu_p"], r["tau_y"]), textcoords="offset points", xytext=(0, 12), ha="center",
+                        fontsize=7)
+        ax.set_xscale("log")
+        ax.set_xlabel("plastic viscosity mu_p [Pa s]")
+        ax.set_title(f"dx = {dx:g} mm ({'to rest or ' + str(T_END_4MM) if dx == 4.0 else 'to ' + str(T_END_2MM)} s)")
+        ax.set_ylim(-30, 290)
+        ax.grid(alpha=0.3, which="both")
+    axes[0].set_ylabel("yield stress tau_y [Pa]")
+    fig.suptitle("slump (configs/slump.json, default numerics): green at rest, blue ran to t_end, red x blew up; "
+                 "label: simulated time, spread against the plane analytic value", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main_mix():
+    t0 = time.perf_counter()
+    rows = mix_map()
+    cols = ["dx_mm", "mu_p", "tau_y", "status", "t_s", "steps", "spread_m", "analytic_m", "difference", "T500_s",
+            "wall_corrections", "wall_s", "message"]
+    print(table(rows, cols))
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    with open(RESULTS / "stability.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    plot_mix(rows, RESULTS / "stability.png")
+    from scc_taichi import runtime
+
+    runtime.init("cpu", "f32")
+    print(f"written: {write('stability', {'machine': machine(), 'rows': rows, 'wall_s': time.perf_counter() - t0})}, "
+          f"{RESULTS / 'stability.csv'}, {RESULTS / 'stability.png'}")
+
+
 def main(argv=None):
+    argv = list(argv or [])
+    parts = argv or ["mix", "dt"]
+    if "mix" in parts:
+        main_mix()
+    if "dt" in parts:
+        main_dt()
+
+
+def main_dt():
     from scc_taichi import runtime
 
     runtime.init("cpu", "f32")
@@ -127,13 +239,13 @@ def main(argv=None):
     print(table(rows, ["viscous", "mu0_ratio", "dt_over_cfl", "dt_s", "explicit_bound_over_cfl", "outcome", "max_speed",
                        "failure"]))
     RESULTS.mkdir(parents=True, exist_ok=True)
-    with open(RESULTS / "stability.csv", "w", newline="") as f:
+    with open(RESULTS / "stability_dt.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    plot(rows, dt_cfl, RESULTS / "stability.png")
-    print(f"written: {write('stability', {'machine': machine(), 'dx': DX, 'dt_cfl_s': dt_cfl, 'rows': rows})}, "
-          f"{RESULTS / 'stability.csv'}, {RESULTS / 'stability.png'}")
+    plot(rows, dt_cfl, RESULTS / "stability_dt.png")
+    print(f"written: {write('stability_dt', {'machine': machine(), 'dx': DX, 'dt_cfl_s': dt_cfl, 'rows': rows})}, "
+          f"{RESULTS / 'stability_dt.csv'}, {RESULTS / 'stability_dt.png'}")
 
 
 if __name__ == "__main__":
