@@ -1,9 +1,11 @@
 """The dam break (configs/dam_break.json, the classic SPH benchmark) against Martin & Moyce (1952)."""
 import numpy as np
+import pytest
 
 from conftest import ROOT
 
 
+@pytest.mark.slow
 def test_dam_break_surge_front_reaches_the_wall_with_the_experiment():
     """dx = 5 mm (800 particles) to T = 3.5, the default scheme: no blow-up, the surge front moves
     back by more than a particle at most three times and by less than 5 particles (its tip breaking off), leads the experiment by 5-30 % at T = 0.8-2.5 (SPH fronts run ahead of Martin

@@ -240,13 +240,12 @@ def test_ssor_deflation_cuts_the_stiff_viscous_iterations():
 
 
 # ---------------------------------------------------------------------------------- hydrostatic
+@pytest.mark.slow
 def test_hydrostatic_tank_after_one_second():
     H, W, dx = 0.1, 0.1, 0.004
-    # Water does not damp the corrected gradient's free-surface mode (README, Known limits): from the
-    # CGs' tolerance noise it grows ~2x per 0.1 s, and at the default tolerances its amplitude at
-    # 1 s ranged 8e-5 ... 1.5e-3 m/s over rounding-level variants of one solver (summation order,
-    # a 1 % change of ppe_tol). Tighter CG tolerances seed it less (2.8e-4 / 3.7e-4 m/s for two
-    # such variants), so that the speed test is on the state at rest, not on the seed's luck.
+    # Water, default numerics: the stabilised gradient (22b) and the surface-wave bound (49) (0.44 ms
+    # steps); tighter CG tolerances than the defaults keep the seed of any surface wave at rounding
+    # (measured max speed 2.8e-6 m/s at 1 s, 3.1e-5 m/s at 10 s: benchmarks.projection_modes)
     cfg = make_config({"type": "tank", "width": W, "fluid_height": H, "wall_height": 0.12}, WATER,
                       {"dx": dx, "ppe_tol": 3e-6, "visc_tol": 1e-7})
     sim = _sim(cfg)  # the scene starts at rest with the hydrostatic pressure of the fill height H
@@ -259,7 +258,7 @@ def test_hydrostatic_tank_after_one_second():
     assert sim.wall_corrections == 0  # the mirror walls alone kept every particle in
     x, p, u = snap["x"], snap["p"], snap["u"]
     speed = np.linalg.norm(u, axis=1).max()
-    assert speed < 1e-3 * math.sqrt(9.81 * H), speed
+    assert speed < 1e-4 * math.sqrt(9.81 * H), speed  # measured 2.8e-6 m/s (the corrected gradient: up to 1.5e-3)
     # p = 0 is imposed at the free-surface particles' centres: that level (not the fill height H,
     # dx/2 above it) is the surface of the discrete problem, so the solver moves p there
     ys = x[snap["fs"].astype(bool), 1].mean()

@@ -74,28 +74,13 @@ def test_the_stabilised_gradient_is_exact_for_a_linear_pressure():
     assert err < 1e-4, err
 
 
-def test_water_at_rest_holds_with_the_default_scheme():
-    """A resting 0.1 m water column, default numerics, 1 s: the surface-wave bound (49) sets dt
-    (0.44 ms at 4 mm), the largest speed stays below 1e-4 sqrt(g H) (measured 2.8e-6 m/s at 1 s,
-    3.1e-5 at 10 s) and the pressure within 2 % of hydrostatic below the top two layers."""
-    sim = _sim()
-    assert sim.dt == pytest.approx(0.02 * math.sqrt(sim.h0 / 9.81), rel=1e-6)
-    late = _max_speed_over(sim, 1.0)
-    assert not isinstance(late, str), late
-    assert late < 1e-4 * math.sqrt(9.81 * 0.1), late
-    assert sim.dt_bounds["surface_wave"] > 0.9 * sim.step_count
-    snap = sim.snapshot()
-    x, p = snap["x"], snap["p"]
-    ys = x[snap["fs"].astype(bool), 1].mean()
-    below = x[:, 1] < ys - 1.5 * 0.004
-    exact = 1000 * 9.81 * (ys - x[below, 1])
-    assert (np.abs(p[below] - exact) / exact).max() < 0.02
-
-
 def test_the_surface_wave_bound_only_binds_thin_liquids():
-    """nu_c = sqrt(g) (h_0 / pi)^(3/2) (1.9e-4 m^2/s at 4 mm): water and 0.05 Pa s take the bound,
-    0.5 Pa s and every SCC mix (the text mix's 4 Pa s included) do not."""
-    assert _sim().wave_dt < 1e-3
+    """nu_c = sqrt(g) (h_0 / pi)^(3/2) (1.9e-4 m^2/s at 4 mm): water and 0.05 Pa s take the bound
+    (0.44 ms at 4 mm, the first step's too), 0.5 Pa s and every SCC mix (the text mix's 4 Pa s
+    included) do not. (Water at rest under it: test_isph.test_hydrostatic_tank_after_one_second.)"""
+    water = _sim()
+    assert water.wave_dt == pytest.approx(0.02 * math.sqrt(water.h0 / 9.81), rel=1e-6)
+    assert water.dt == water.wave_dt
     assert _sim(dict(WATER, plastic_viscosity=0.05)).wave_dt < 1e-3
     assert math.isinf(_sim(dict(WATER, plastic_viscosity=0.5)).wave_dt)
     assert math.isinf(_sim(dict(TABLE1, plastic_viscosity=4.0, yield_stress=200.0)).wave_dt)
