@@ -135,12 +135,14 @@ def mix_cell(dx: float, mu_p: float, tau_y: float) -> dict:
     from scc_taichi import app, config, runtime
 
     runtime.init("cpu", "f32")
+    t_end = T_END_4MM if dx > 0.003 else T_END_2MM
+    if tau_y == 0:
+        t_end = min(T_NEWTONIAN, t_end)
     sets = [f"numerics.dx={dx}", f"material.plastic_viscosity={mu_p}", f"material.yield_stress={tau_y}",
             "run.render=false", "run.progress_interval=0", "run.checkpoint_interval=0", "run.vtk_interval=0",
-            f"run.t_end={T_END_4MM if dx > 0.003 else T_END_2MM}"]
+            f"run.t_end={t_end}"]
     if tau_y == 0:
-        sets += [f"run.t_end={min(T_NEWTONIAN, T_END_4MM if dx > 0.003 else T_END_2MM)}",
-                 f"scene.floor_half_length={FLOOR_NEWTONIAN}"]
+        sets.append(f"scene.floor_half_length={FLOOR_NEWTONIAN}")
     cfg = config.load(CONFIG, sets)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:

@@ -581,6 +581,7 @@ class ISPH:
         for i in range(self.state.n_fluid):
             gp = ti.Vector([0.0, 0.0])
             qi = self.state.p[i] - inc * self.p_old[i]
+            xi = self.state.x[i]
             sg = ti.Vector([0.0, 0.0])
             so = 0.0
             soq = 0.0
@@ -594,7 +595,7 @@ class ISPH:
                 else:
                     gp += c * (qi + qj) * g
                 if ti.static(self.p_stabilised):
-                    rij = self.state.x[i] - self.state.x[j]
+                    rij = xi - self.state.x[j]
                     om = -rij.dot(g)
                     sg += self.V * g
                     so += om
