@@ -96,3 +96,25 @@ def test_a_smaller_step_does_not_blow_up_water():
     assert late < 1e-4 * math.sqrt(9.81 * 0.1), late
     bad = _max_speed_over(_sim(pressure_gradient="corrected", **fixed), 0.3)
     assert isinstance(bad, str) or bad > 1e-2, bad
+
+
+def test_the_solver_kernel_is_the_operator_whose_spectrum_is_tested():
+    """The solver's gradient of a rough pressure field (random, images carrying their source's
+    value) equals G p of the matrices above, so the spectrum test speaks for the kernel."""
+    from benchmarks.projection_modes import operators
+
+    sim = _sim()
+    D, G, A, fs = operators(sim, "stabilised")  # leaves the neighbour table at the current positions
+    nf = sim.state.n_fluid
+    q = np.random.default_rng(2).uniform(0.0, 1000.0, nf)
+    p = sim.state.p.to_numpy()
+    src = sim.state.src.to_numpy()
+    n_all = nf + sim.state.n_img[None]
+    p[:nf] = q
+    p[nf:n_all] = q[src[nf:n_all]]
+    sim.state.p.from_numpy(p)
+    sim.p_old.from_numpy(np.zeros_like(p))
+    sim.pressure_acceleration()
+    acc = sim.acc.to_numpy()[:nf].reshape(-1)
+    ref = G @ q
+    assert np.abs(acc - ref).max() < 1e-4 * np.abs(ref).max()
