@@ -1,6 +1,6 @@
 """What a run reports: the :class:`Metrics` base (time, speed, energy, CG iterations per sample)
 and the helpers the scenes' own measures share (the front of a body on the floor, the height of a
-column, the analytic slump spread, plots). Each scene's Metrics subclass is in its module under
+column, the analytic slump spread and slump-flow diameter, plots). Each scene's Metrics subclass is in its module under
 scenes/ (spread and T500 for the slump, H1, H2 and PL for the L-box, the surge front for the dam
 break, the pressure error for the tank); :func:`for_scene` picks it. A scene's metrics sample the
 particle state into time-series rows and write the summary numbers."""
@@ -17,8 +17,20 @@ def slump_analytic_spread(rho: float, g: float, area: float, tau_y: float) -> fl
     return 2.0 * (9.0 * rho * g * area**2 / (32.0 * tau_y)) ** (1.0 / 3.0)
 
 
-def kinetic_energy(u: np.ndarray, mass: float) -> float:
-    return float(0.5 * mass * np.sum(u * u))
+def slump_flow_analytic_diameter(rho: float, g: float, volume: float, tau_y: float) -> float:
+    """Final diameter 2R [m] of an axisymmetric yield-stress pancake at rest (Roussel & Coussot 2005,
+    the slump-flow limit of a thin layer, h(r) = sqrt(2 tau_y (R - r) / (rho g)) revolved):
+    R = (225 rho g V^2 / (128 pi^2 tau_y))^(1/5) for the volume V [m^3]; 0.590 m for the Table 1 mix
+    in the Abrams cone (V = 5.50 L)."""
+    if tau_y <= 0:
+        return float("inf")
+    return 2.0 * (225.0 * rho * g * volume**2 / (128.0 * math.pi**2 * tau_y)) ** 0.2
+
+
+def kinetic_energy(u: np.ndarray, mass) -> float:
+    """0.5 sum m |u|^2 [J, or J per radian for rings]: ``mass`` one particle mass [kg] or one per
+    particle, (N,)."""
+    return float(0.5 * np.sum(np.reshape(mass, (-1, 1)) * u * u))
 
 
 class Metrics:
@@ -118,11 +130,15 @@ def save_figure(fig, path):
     return path
 
 
-def line_plot(path, rows, key, ylabel, x="time", xlabel="time [s]", ref=None, ref_label=""):
+def line_plot(path, rows, key, ylabel, x="time", xlabel="time [s]", ref=None, ref_label="", marks=()):
+    """``key`` against ``x`` over the rows, with the reference ``ref`` dashed and ``marks``, further
+    (value, label) levels, dotted."""
     fig, ax = figure((7, 4))
     ax.plot([r[x] for r in rows], [r[key] for r in rows], lw=1.8, label="scc-taichi")
     if ref is not None and math.isfinite(ref):
         ax.axhline(ref, color="k", ls="--", lw=1, label=f"{ref_label} ({ref:.3f})")
+    for value, label in marks:
+        ax.axhline(value, color="0.45", ls=":", lw=1.2, label=label)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)

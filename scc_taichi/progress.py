@@ -145,3 +145,17 @@ class Progress:
         if self.bar is not None:
             self.bar.stop()
             self.bar = None
+
+
+def slump_flow_line(summary: dict) -> str:
+    """The axisymmetric slump's closing line: SF [mm] with its EN 206 class, T500 [s] with its
+    viscosity class, and the analytic diameter (Roussel & Coussot 2005) with the difference, e.g.
+    '  SF = 587 mm (SF1), T500 = 1.42 s (VS1); analytic 590 mm (-0.5 %)'."""
+    t5 = summary.get("T500_s")
+    line = (f"  SF = {summary['SF_mm']:.0f} mm ({summary.get('slump_flow_class') or 'no SF class'}), "
+            + (f"T500 = {t5:.2f} s ({summary.get('viscosity_class')})" if t5 is not None else
+               "T500 = - (500 mm not reached)"))
+    d, rel = summary.get("analytic_diameter_m"), summary.get("diameter_relative_difference")
+    if d is not None and rel is not None:
+        line += f"; analytic {1e3 * d:.0f} mm ({100 * rel:+.1f} %)"
+    return line

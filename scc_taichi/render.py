@@ -190,33 +190,36 @@ class Renderer:
         rgb = _cmap()(s)[:, :3]
         walls = [(np.asarray(a), np.asarray(b)) for a, b in walls]
         plot = self._draw_ggui(x, rgb, walls) if self.backend == "ggui" else self._draw_mpl(x, rgb, walls)
-        return self._compose(plot, label, unit, log, lo, hi, t, title)
+        return compose(plot, label, unit, log, lo, hi, t, title)
 
-    def _compose(self, plot, label, unit, log, lo, hi, t, title):
-        L = self.layout
-        img = Image.new("RGB", (L.width, L.height), BG)
-        img.paste(plot, (0, TOP_H))
-        d = ImageDraw.Draw(img)
-        f = _font(15)
-        fs = _font(12)
-        d.text((8, 8), f"{title}  t = {t:6.3f} s   {label} [{unit}]", fill=(0, 0, 0), font=f)
-        # colour bar
-        bx0, bx1 = L.plot_w + 14, L.plot_w + 34
-        by0, by1 = TOP_H + 6, L.height - 8
-        n = max(2, by1 - by0)
-        cols = (_cmap()(np.linspace(1, 0, n))[:, :3] * 255).astype(np.uint8)
-        bar = Image.fromarray(np.repeat(cols[:, None, :], bx1 - bx0, axis=1), "RGB")
-        img.paste(bar, (bx0, by0))
-        d.rectangle([bx0, by0, bx1 - 1, by0 + n - 1], outline=(0, 0, 0))
-        for k in range(5):
-            frac = k / 4
-            val = lo + (hi - lo) * (1 - frac)
-            text = f"1e{val:.1f}" if log else _tick(val)
-            y = by0 + frac * (n - 1)
-            d.line([bx1, y, bx1 + 4, y], fill=(0, 0, 0))
-            d.text((bx1 + 6, y - 7), text, fill=(0, 0, 0), font=fs)
-        d.text((bx0 - 4, TOP_H - 16), unit, fill=(0, 0, 0), font=fs)
-        return img
+
+def compose(plot, label, unit, log, lo, hi, t, title) -> Image.Image:
+    """The picture ``plot`` under a title strip (title, time, quantity) with a colour bar of the
+    range lo..hi (log10 values where ``log``) in ``unit`` at its right."""
+    pw, ph = plot.size
+    img = Image.new("RGB", (pw + BAR_W, ph + TOP_H), BG)
+    img.paste(plot, (0, TOP_H))
+    d = ImageDraw.Draw(img)
+    f = _font(15)
+    fs = _font(12)
+    d.text((8, 8), f"{title}  t = {t:6.3f} s   {label} [{unit}]", fill=(0, 0, 0), font=f)
+    # colour bar
+    bx0, bx1 = pw + 14, pw + 34
+    by0, by1 = TOP_H + 6, img.height - 8
+    n = max(2, by1 - by0)
+    cols = (_cmap()(np.linspace(1, 0, n))[:, :3] * 255).astype(np.uint8)
+    bar = Image.fromarray(np.repeat(cols[:, None, :], bx1 - bx0, axis=1), "RGB")
+    img.paste(bar, (bx0, by0))
+    d.rectangle([bx0, by0, bx1 - 1, by0 + n - 1], outline=(0, 0, 0))
+    for k in range(5):
+        frac = k / 4
+        val = lo + (hi - lo) * (1 - frac)
+        text = f"1e{val:.1f}" if log else _tick(val)
+        y = by0 + frac * (n - 1)
+        d.line([bx1, y, bx1 + 4, y], fill=(0, 0, 0))
+        d.text((bx1 + 6, y - 7), text, fill=(0, 0, 0), font=fs)
+    d.text((bx0 - 4, TOP_H - 16), unit, fill=(0, 0, 0), font=fs)
+    return img
 
 
 def _tick(v: float) -> str:
@@ -268,3 +271,220 @@ def field_ranges(cfg, scene) -> dict:
     mu0 = cfg.material.mu0_ratio * mu_p if cfg.material.yield_stress > 0 else mu_p * 10
     return {"velocity": (0.0, round(vref, 2)), "pressure": (0.0, rho * max(g, 1e-6) * H),
             "shear_rate": (-2.0, 2.0), "viscosity": (math.log10(mu_p), math.log10(mu0))}
+
+
+# ---------------------------------------------------------------------- the axisymmetric slump
+# An axisymmetric scene's particles are (r, z) in the half-plane r >= 0: the section frames draw each
+# at (r, z) and (-r, z), so that a frame shows the whole diameter; the top view and the 3D view revolve
+# the free surface h(r) (SlumpFlowMetrics.profile) about the axis.
+
+def section_view(scene) -> tuple:
+    """The view [m] of the section frames: an axisymmetric scene's half-plane mirrored about the axis."""
+    x0, x1, y0, y1 = scene.view
+    return (-x1, x1, y0, y1) if scene.axisymmetric else scene.view
+
+
+def section_points(scene, x: np.ndarray) -> np.ndarray:
+    """The positions a section frame draws: (r, z) and (-r, z) in an axisymmetric scene (the first N
+    rows are the particles, the next N their mirror images), else x as it is."""
+    return np.concatenate([x, x * (-1.0, 1.0)]) if scene.axisymmetric else x
+
+
+def section_values(scene, v: np.ndarray) -> np.ndarray:
+    """A field's values for :func:`section_points`."""
+    return np.concatenate([v, v]) if scene.axisymmetric else v
+
+
+def section_outline(scene, t: float) -> list:
+    """The segments a section frame draws (:func:`outline`); in an axisymmetric scene without the
+    axis and with each wall mirrored about it."""
+    if not scene.axisymmetric:
+        return outline(scene, t)
+    segs = [w.endpoints(t) for w in scene.walls if w.name != "axis"]
+    return segs + [(a * (-1.0, 1.0), b * (-1.0, 1.0)) for a, b in segs]
+
+
+def height_range_mm(h: np.ndarray) -> tuple:
+    """The colour range [mm] of a revolved surface: 0 to its highest point, up to the next 10 mm."""
+    return 0.0, max(10.0, 10.0 * math.ceil(1e3 * float(np.max(h, initial=0.0)) / 10.0 - 1e-9))
+
+
+def revolved_height(rho: np.ndarray, r: np.ndarray, h: np.ndarray, front: float) -> np.ndarray:
+    """h [m] at the distances ``rho`` [m] from the axis: linear between the profile's bin centres r,
+    h[0] on the axis, falling to 0 at the front radius; NaN outside the disc."""
+    rr = np.concatenate([[0.0], r, [max(front, r[-1])]]) if len(r) else np.array([0.0, front])
+    hh = np.concatenate([[h[0]], h, [0.0]]) if len(h) else np.array([0.0, 0.0])
+    out = np.interp(rho, rr, hh)
+    return np.where(rho < front, out, np.nan)
+
+
+def top_view(r, h, front: float, extent: float, size: int, t: float, diameter: float | None = None,
+             title: str = "slump flow, top view") -> Image.Image:
+    """The disc seen from above, coloured by its height (the profile h(r) revolved), over the board
+    [-extent, extent]^2 [m] in a square of ``size`` px, with the 500 mm circle (grey) and the circle
+    of the slump-flow diameter ``diameter`` [m] (black); colour bar in mm."""
+    c = (np.arange(size) + 0.5) / size * 2 * extent - extent
+    X, Y = np.meshgrid(c, -c)
+    z = revolved_height(np.hypot(X, Y), np.asarray(r, float), np.asarray(h, float), front)
+    lo, hi = height_range_mm(h)
+    rgb = _cmap()(np.clip((1e3 * np.nan_to_num(z) - lo) / (hi - lo), 0.0, 1.0))[:, :, :3]
+    rgb[np.isnan(z)] = np.array(BG) / 255.0
+    plot = Image.fromarray((rgb * 255).astype(np.uint8), "RGB")
+    d = ImageDraw.Draw(plot)
+    px = size / (2 * extent)  # px per metre
+    circles = [(0.25, (110, 110, 110), "500 mm", 1)]  # (radius [m], colour, label, below: +1 / above: -1)
+    if diameter is not None:
+        circles.append((diameter / 2, (0, 0, 0), f"SF {1e3 * diameter:.0f} mm", -1))
+    for radius, colour, text, side in circles:
+        if radius >= extent:
+            continue
+        q = radius * px
+        d.ellipse([size / 2 - q, size / 2 - q, size / 2 + q, size / 2 + q], outline=colour, width=2)
+        at = (size / 2 + 0.72 * q + 3, size / 2 + side * 0.72 * q - (0 if side > 0 else 14))
+        d.rectangle(d.textbbox(at, text, font=_font(12)), fill=BG)
+        d.text(at, text, fill=colour, font=_font(12))
+    return compose(plot, "height", "mm", False, lo, hi, t, title)
+
+
+class SurfaceView:
+    """The revolved free surface in 3D: a mesh of z = h(r) over (r cos a, r sin a), true scale,
+    coloured by height, on a grey board, seen from a fixed camera: GGUI's 3D scene (with the
+    surface's normals, an ambient and a point light), headless (``show_window=False``), as the
+    frames; matplotlib's 3D axes (unlit) where GGUI cannot start (``notice`` says why). ``extent`` [m]: the board's half-width; ``top`` [m]: the tallest
+    surface the camera frames (the cone)."""
+
+    N_R, N_A = 96, 128  # mesh nodes along r (axis to front) and around the axis
+
+    def __init__(self, extent: float, top: float, resolution, choice: str = "auto"):
+        self.extent, self.top = float(extent), float(top)
+        w, hgt = resolution
+        self.size = (max(64, int(w) - BAR_W), max(48, int(hgt) - TOP_H))
+        self.notice, self.backend, self._window = "", "matplotlib", None
+        if choice in ("auto", "ggui"):
+            try:
+                self._init_ggui()
+                self.backend = "ggui"
+            except Exception as e:  # no Vulkan: GGUI cannot start
+                msg = str(e).strip().splitlines()[-1] if str(e).strip() else e.__class__.__name__
+                if choice == "ggui":
+                    raise RuntimeError(f"run.renderer = 'ggui' but GGUI cannot start: {msg}") from None
+                self.notice = f"notice: GGUI unavailable ({msg}); the 3D view is drawn with matplotlib instead"
+
+    def mesh(self, r, h, front: float):
+        """Vertices (N_R N_A, 3) [m], normals, colours (turbo of the height in mm over
+        :func:`height_range_mm`) and triangle indices of the surface of revolution."""
+        rs = np.linspace(0.0, front, self.N_R)
+        z = np.nan_to_num(revolved_height(rs, np.asarray(r, float), np.asarray(h, float), front + 1e-12))
+        a = np.linspace(0.0, 2 * np.pi, self.N_A, endpoint=False)
+        ca, sa = np.cos(a)[None, :], np.sin(a)[None, :]
+        R, Z = rs[:, None] * np.ones_like(ca), z[:, None] * np.ones_like(ca)
+        verts = np.stack([R * ca, R * sa, Z], -1).reshape(-1, 3)
+        dz = np.gradient(z, rs)[:, None] * np.ones_like(ca)  # z = h(r): normal (-h' cos a, -h' sin a, 1)
+        nrm = np.stack([-dz * ca, -dz * sa, np.ones_like(dz)], -1).reshape(-1, 3)
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        lo, hi = height_range_mm(h)
+        col = _cmap()(np.clip((1e3 * verts[:, 2] - lo) / (hi - lo), 0.0, 1.0))[:, :3]
+        i, j = np.meshgrid(np.arange(self.N_R - 1), np.arange(self.N_A), indexing="ij")
+        v00, v10 = i * self.N_A + j, (i + 1) * self.N_A + j
+        v01, v11 = i * self.N_A + (j + 1) % self.N_A, (i + 1) * self.N_A + (j + 1) % self.N_A
+        tri = np.stack([v00, v10, v11, v00, v11, v01], -1).reshape(-1, 3)
+        return verts, nrm, col, tri
+
+    def _camera(self):
+        """Eye and target [m]: 35 degrees above the board, in front of it, 3 half-widths away."""
+        e, el = self.extent, math.radians(35.0)
+        target = np.array([0.0, 0.0, 0.15 * self.top])
+        return target + 3.0 * e * np.array([0.0, -math.cos(el), math.sin(el)]), target
+
+    # ------------------------------------------------------------------ GGUI
+    def _init_ggui(self):
+        import os
+
+        import taichi as ti
+
+        self._imgui_existed = os.path.exists("imgui.ini")
+        self._window = ti.ui.Window("scc-taichi 3D", self.size, show_window=False)
+        self._canvas = self._window.get_canvas()
+        self._scene = self._window.get_scene()  # ti.ui.Scene, from its window (taichi >= 1.6)
+        self._camera_ti = ti.ui.Camera()
+        nv, nt = self.N_R * self.N_A, 2 * (self.N_R - 1) * self.N_A
+        self._v = ti.Vector.field(3, ti.f32, shape=nv)
+        self._n = ti.Vector.field(3, ti.f32, shape=nv)
+        self._c = ti.Vector.field(3, ti.f32, shape=nv)
+        self._i = ti.field(ti.i32, shape=3 * nt)
+        self._board = ti.Vector.field(3, ti.f32, shape=4)
+        self._board_i = ti.field(ti.i32, shape=6)
+        e = self.extent
+        self._board.from_numpy(np.array([[-e, -e, -1e-4], [e, -e, -1e-4], [e, e, -1e-4], [-e, e, -1e-4]], np.float32))
+        self._board_i.from_numpy(np.array([0, 1, 2, 0, 2, 3], np.int32))
+
+    def _draw_ggui(self, verts, nrm, col, tri):
+        eye, target = self._camera()
+        cam = self._camera_ti
+        cam.position(*eye)
+        cam.lookat(*target)
+        cam.up(0.0, 0.0, 1.0)
+        cam.fov(40)
+        self._v.from_numpy(verts.astype(np.float32))
+        self._n.from_numpy(nrm.astype(np.float32))
+        self._c.from_numpy(col.astype(np.float32))
+        self._i.from_numpy(tri.reshape(-1).astype(np.int32))
+        sc = self._scene
+        sc.set_camera(cam)
+        sc.ambient_light((0.45, 0.45, 0.45))
+        sc.point_light(pos=tuple(eye + np.array([self.extent, 0.0, 2.0 * self.extent])), color=(0.75, 0.75, 0.75))
+        sc.mesh(self._board, indices=self._board_i, color=(0.82, 0.82, 0.82), two_sided=True)
+        sc.mesh(self._v, indices=self._i, normals=self._n, per_vertex_color=self._c, two_sided=True)
+        self._canvas.set_background_color((1.0, 1.0, 1.0))
+        self._canvas.scene(sc)
+        img = self._window.get_image_buffer_as_numpy()  # (w, h, 4) floats, origin bottom-left
+        img = np.clip(np.flip(np.transpose(img[:, :, :3], (1, 0, 2)), axis=0) * 255, 0, 255).astype(np.uint8)
+        return Image.fromarray(img, "RGB")
+
+    # ------------------------------------------------------------------ matplotlib
+    def _draw_mpl(self, verts, nrm, col, tri):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        dpi, (w, h) = 100, self.size
+        fig = Figure(figsize=(w / dpi, h / dpi), dpi=dpi)
+        FigureCanvasAgg(fig)
+        ax = fig.add_axes([0, 0, 1, 1], projection="3d")
+        ax.computed_zorder = False  # the board under the surface, in the order drawn
+        e = self.extent
+        ax.plot_surface(np.array([[-e, e], [-e, e]]), np.array([[-e, -e], [e, e]]), np.full((2, 2), -1e-4),
+                        color=(0.82, 0.82, 0.82), shade=False, zorder=0)
+        shape = (self.N_R, self.N_A)
+        X, Y, Z = (np.concatenate([v.reshape(shape), v.reshape(shape)[:, :1]], 1) for v in verts.T)
+        C = np.concatenate([col.reshape(shape + (3,)), col.reshape(shape + (3,))[:, :1]], 1)
+        ax.plot_surface(X, Y, Z, facecolors=C, shade=False, linewidth=0, antialiased=False, zorder=1)
+        ax.set_xlim(-e, e)
+        ax.set_ylim(-e, e)
+        ax.set_zlim(0.0, self.top)
+        ax.set_box_aspect((2 * e, 2 * e, self.top), zoom=1.25)  # true scale
+        ax.view_init(elev=35, azim=-90)
+        ax.axis("off")
+        fig.canvas.draw()
+        buf = np.asarray(fig.canvas.buffer_rgba())[:, :, :3]
+        return Image.fromarray(np.ascontiguousarray(buf), "RGB").resize(self.size)
+
+    def frame(self, r, h, front: float, t: float, title: str = "slump flow, 3D") -> Image.Image:
+        """The 3D view of the profile (r, h) [m] with front radius ``front`` [m] at time t, with a colour
+        bar of the height in mm."""
+        parts = self.mesh(r, h, front)
+        plot = self._draw_ggui(*parts) if self.backend == "ggui" else self._draw_mpl(*parts)
+        lo, hi = height_range_mm(h)
+        return compose(plot, "height", "mm", False, lo, hi, t, title)
+
+    def close(self):
+        """Destroy the GGUI window, and the imgui.ini that GGUI leaves in the working folder."""
+        import os
+
+        if self._window is not None:
+            self._window.destroy()
+            self._window = None
+            if not self._imgui_existed and os.path.exists("imgui.ini"):
+                os.remove("imgui.ini")

@@ -3,8 +3,9 @@
 The page is self-contained (its style inline, no script, nothing fetched) and links only files of
 the run folder, by relative paths, so the folder can be moved or zipped. It shows the run's status
 (with the watchdog's message when it failed), the mix and the numerics, the test's measures and
-the EN 206 classes, the analytic reference and the difference, the plots, key frames (at
-``run.frame_times`` and the final state), the GIFs, the wall time per stage and the files. Every
+the EN 206 classes (assigned to the axisymmetric slump only: a plane section's spread, T500 and PL
+are not the standard's), the analytic reference and the difference, the plots, the axisymmetric
+slump's top and 3D views, key frames (at ``run.frame_times`` and the final state), the GIFs, the wall time per stage and the files. Every
 number on it comes from summary.json or config.json: the element that shows it carries
 ``data-src="summary:KEY"`` (or ``config:SECTION.KEY``), which tests/test_report.py checks.
 """
@@ -47,8 +48,11 @@ def passing_class(pl: float | None, bars: int) -> str | None:
 
 # summary key: (label, unit, scale of the shown number)
 MEASURES = {
+    "SF_mm": ("slump-flow diameter SF", "mm", 1.0),
+    "final_diameter_m": ("diameter at the end", "m", 1.0),
     "final_spread_m": ("spread at the end (plane section)", "m", 1.0),
     "T500_s": ("T500 (the plane spread reaching 500 mm)", "s", 1.0),
+    "cone_volume_m3": ("concrete volume (the cone's)", "L", 1e3),
     "max_height_m": ("height of the pile at the end", "m", 1.0),
     "H1_m": ("H1, depth left in the vertical part", "m", 1.0),
     "H2_m": ("H2, depth at the end wall", "m", 1.0),
@@ -65,7 +69,10 @@ MEASURES = {
     "pressure_max_relative_error": ("largest pressure error against hydrostatics", "%", 100.0),
     "max_speed_m_s": ("largest speed at the end", "m/s", 1.0),
 }
+AXISYMMETRIC_LABELS = {"T500_s": "T500 (from the start of the lift to a 500 mm diameter)"}
 REFERENCE = {  # the analytic reference and the relative difference, where a scene has one
+    "analytic_diameter_m": ("analytic final diameter (Roussel & Coussot 2005)", "m", 1.0),
+    "diameter_relative_difference": ("diameter against it", "%", 100.0),
     "analytic_spread_2d_m": ("2D analytic final plane spread (Coussot, Proust & Ancey 1996)", "m", 1.0),
     "spread_relative_difference": ("spread against it", "%", 100.0),
 }
@@ -81,7 +88,8 @@ RUN_FIGURES = {"particles": ("particles", "", 1.0), "steps": ("steps", "", 1.0),
                "wall_corrections": ("particles put back across a wall", "", 1.0)}
 STATUS = {"rest": "at rest", "t_end": "reached run.t_end", "failed": "failed (stopped by the watchdog)",
           "interrupted": "interrupted (a checkpoint is in the folder: --resume goes on)"}
-PLOTS = ("spread_vs_time.png", "front_vs_time.png", "profile.png")
+PLOTS = ("spread_vs_time.png", "diameter_vs_time.png", "front_vs_time.png", "profile.png")
+VIEWS = {"top_view": "top view, coloured by height", "surface_3d": "3D view of the free surface"}  # axisymmetric
 GIF_FIELDS = ("velocity", "pressure", "shear_rate", "viscosity")
 
 CSS = """body{font-family:system-ui,sans-serif;margin:24px auto;max-width:1100px;color:#111;line-height:1.4}
@@ -141,7 +149,7 @@ def _classes(summary: dict, config: dict) -> str:
     plane = summary.get("geometry", "plane") == "plane"
     rows = []
     if sc.get("type") == "slump":
-        d, t5 = summary.get("final_spread_m"), summary.get("T500_s")
+        d, t5 = summary.get("final_spread_m" if plane else "final_diameter_m"), summary.get("T500_s")
         rows.append(("slump flow (SF1 550-650, SF2 660-750, SF3 760-850 mm)",
                      None if plane else slump_flow_class(d)))
         rows.append(("viscosity, T500 (VS1 < 2 s, VS2 >= 2 s)", None if plane else viscosity_class(t5)))
@@ -151,8 +159,9 @@ def _classes(summary: dict, config: dict) -> str:
     else:
         return '<p class="note">EN 206 classes: none for this scene.</p>'
     why = ("not assigned: a plane section's spread, T500 and PL are not the standard's (README, "
-           "\u201cA plane 2D section\u201d)" if plane else "")
-    items = [(what, html.escape(c or "none"), why if plane else "") for what, c in rows]
+           "\u201cA plane 2D section\u201d)" if plane else "the axisymmetric cone: SF rounded to 10 mm, as EN 12350-8 "
+           "reports it")
+    items = [(what, html.escape(c or "none"), why) for what, c in rows]
     return _table(("EN 206 class", "class", ""), items)
 
 
@@ -191,8 +200,9 @@ def page(run_dir: Path, summary: dict, config: dict) -> str:
     out.append("</div>")
 
     out.append('<h2>Measures and the analytic reference</h2><div class="cols">')
-    items = [(lab, _num(f"summary:{k}", summary[k], s), u) for k, (lab, u, s) in MEASURES.items()
-             if k in summary and not isinstance(summary[k], (list, dict, bool))]
+    axi = summary.get("geometry") == "axisymmetric"
+    items = [(AXISYMMETRIC_LABELS.get(k, lab) if axi else lab, _num(f"summary:{k}", summary[k], s), u)
+             for k, (lab, u, s) in MEASURES.items() if k in summary and not isinstance(summary[k], (list, dict, bool))]
     if "bars" in summary:
         items.append(("bars", _num("summary:bars", summary["bars"]), ""))
     out.append(_table(("measure", "value", "unit"), items) if items else "<p>none</p>")
@@ -207,6 +217,10 @@ def page(run_dir: Path, summary: dict, config: dict) -> str:
     if plots:
         out.append("<h2>Plots</h2>")
         out += [_figure(p, p) for p in plots]
+    views = [v for v in VIEWS if (run_dir / f"{v}.png").exists()]
+    if views:
+        out.append("<h2>The disc at the end</h2>")
+        out += [_figure(f"{v}.png", f"{VIEWS[v]} (the profile h(r) revolved)") for v in views]
 
     ts = summary.get("frame_times_s") or []
     fields = [f for f in run.get("fields", []) if (run_dir / "frames" / f"{f}_0000.png").exists()]
@@ -218,6 +232,10 @@ def page(run_dir: Path, summary: dict, config: dict) -> str:
                 rel = f"frames/{f}_{k:04d}.png"
                 if (run_dir / rel).exists():
                     out.append(_figure(rel, f'{f}, t = {_num(f"summary:frame_times_s[{k}]", ts[k])} s'))
+            for v in VIEWS:
+                rel = f"frames/{v}_{k:04d}.png"
+                if (run_dir / rel).exists():
+                    out.append(_figure(rel, f'{VIEWS[v]}, t = {_num(f"summary:frame_times_s[{k}]", ts[k])} s'))
         out.append("</div>")
     gifs = [f"{f}.gif" for f in GIF_FIELDS if (run_dir / f"{f}.gif").exists()]
     if gifs:
@@ -235,7 +253,8 @@ def page(run_dir: Path, summary: dict, config: dict) -> str:
                    f'{_num("summary:us_per_particle_step", summary.get("us_per_particle_step"))} us per '
                    "particle-step</p>")
 
-    files = [f for f in ("summary.json", "timeseries.csv", "config.json", "run.pvd") if (run_dir / f).exists()]
+    files = [f for f in ("summary.json", "timeseries.csv", "profile.csv", "config.json", "run.pvd")
+             if (run_dir / f).exists()]
     out.append("<h2>Files</h2><ul>")
     out += [f'<li><a href="{f}">{f}</a>' + (" (ParaView: File, Open, run.pvd, Apply)" if f == "run.pvd" else "")
             + "</li>" for f in files]
