@@ -88,6 +88,35 @@ def operators(sim, gradient: str):
     return D, G, A, fs
 
 
+def axisymmetric_operators(sim, gradient: str = "stabilised"):
+    """D, G, A and the free-surface mask of an axisymmetric scene (method.md section 13): G as in
+    the plane (the gradient has no hoop term), D and A the scaled rows of eqs. (51)-(52),
+    D u = V_i sum_k V_k (r_k u_k - r_i u_i) . gW_ik (r_k signed: an image across the axis has -r),
+    A the weights w_ik = -(m / rho^2) F_ik V_i (r_i + r_k) (r at least AXIS_R_MIN dx)."""
+    from scc_taichi.solver.isph import AXIS_R_MIN
+
+    sim.find_neighbours()  # the plane volumes of eq. (50)
+    _, G, _, fs = operators(sim, gradient)
+    st, nb = sim.state, sim.nbrs
+    nf = st.n_fluid
+    vol, src, xs, Ar = st.vol.to_numpy(), st.src.to_numpy(), st.x.to_numpy(), st.A.to_numpy()
+    nn, nbr, F, gw = nb.nn.to_numpy(), nb.nbr.to_numpy(), nb.F.to_numpy(), nb.gw.to_numpy()
+    rad = np.maximum(xs[src, 0], AXIS_R_MIN * sim.dx)
+    D = np.zeros((nf, 2 * nf))
+    A = np.zeros((nf, nf))
+    for i in range(nf):
+        for k in range(nn[i]):
+            j = nbr[i, k]
+            s, g = src[j], gw[i, k]
+            Aj = np.eye(2) if j < nf else Ar[j]
+            w = -(sim.mass / sim.rho**2) * F[i, k] * vol[i] * (rad[i] + rad[j])
+            A[i, i] += w
+            A[i, s] -= w
+            D[i, 2 * i:2 * i + 2] -= vol[i] * xs[i, 0] * sim.V * g
+            D[i, 2 * s:2 * s + 2] += vol[i] * xs[j, 0] * sim.V * (g @ Aj)
+    return D, G, A, fs
+
+
 def spectrum(D, G, A, fs):
     I = ~fs
     nf, ni = len(fs), int(I.sum())

@@ -29,7 +29,7 @@ import taichi as ti
 
 
 MAX_NEAR_WALLS = 4
-RULES = {"free_slip": 0, "paper": 1, "no_slip": 2}
+RULES = {"free_slip": 0, "paper": 1, "no_slip": 2, "symmetry": 3}  # symmetry: the axis (free slip, exact at corners)
 
 
 @dataclass
@@ -181,8 +181,8 @@ class Boundary:
 
     @ti.func
     def rule_matrix(self, r, n):
-        """A of u_m = A u_f + beta for rule r and unit normal n: free slip (0) I - 2 n n^T,
-        paper (1) 0, no slip (2) -I."""
+        """A of u_m = A u_f + beta for rule r and unit normal n: free slip (0) and symmetry (3)
+        I - 2 n n^T, paper (1) 0, no slip (2) -I."""
         I = ti.Matrix.identity(float, 2)
         A = I - 2.0 * n.outer_product(n)
         if r == 1:
@@ -222,7 +222,7 @@ class Boundary:
             self.st.beta[s] = beta
             self.st.cp[s] = self.rho * self.g.dot(x_img - self.st.x[src])
             self.st.gn[s] = gn
-            self.st.vol[s] = vol
+            self.st.vol[s] = vol * self.st.vol[src]
         else:
             ti.atomic_add(self.st.overflow[None], 1)
 
@@ -270,11 +270,16 @@ class Boundary:
                     w1, w2 = self.near[i, q1], self.near[i, q2]
                     A1, b1 = self.rule(w1)
                     A2, b2 = self.rule(w2)
-                    # corner image: the stricter rule of the two walls (no slip > paper > free slip)
+                    # corner image: the stricter rule of the two walls (no slip > paper > free slip);
+                    # at the axis of an axisymmetric scene the exact composition: the image across
+                    # w1, then its image across w2 (the axis reflects whatever the other wall imposes)
                     r = ti.max(self.wrule[w1], self.wrule[w2])
                     A = A1 @ A2
                     beta = b1 + b2
-                    if r == 1:
+                    if self.wrule[w1] == 3 or self.wrule[w2] == 3:
+                        A = A2 @ A1
+                        beta = A2 @ b1 + b2
+                    elif r == 1:
                         A = ti.Matrix.zero(float, 2, 2)
                         beta = 0.5 * (b1 + b2)
                     elif r == 2:

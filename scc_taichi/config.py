@@ -262,6 +262,18 @@ def _check_lists(run: dict):
             raise ConfigError(f"run.resolution: got {run['resolution']!r}; allowed: two integers in [64, 8192] px")
 
 
+# the numerics an axisymmetric run has (method.md section 13): the others have no cylindrical form here
+AXISYMMETRIC_NUMERICS = {"viscous": ("implicit",), "wall_model": ("mirror",),
+                         "pressure_gradient": ("stabilised", "corrected")}
+
+
+def _check_axisymmetric(numerics: dict):
+    for key, allowed in AXISYMMETRIC_NUMERICS.items():
+        if numerics[key] not in allowed:
+            raise ConfigError(f"numerics.{key}: got {numerics[key]!r}; allowed with scene.geometry "
+                              f"'axisymmetric': {', '.join(repr(a) for a in allowed)}")
+
+
 def apply_override(raw: dict, assignment: str) -> None:
     """Apply ``section.key=value`` (value parsed as JSON, else taken as a string) to a raw dict."""
     if "=" not in assignment:
@@ -309,6 +321,8 @@ def from_dict(raw: Any, source: str = "") -> Config:
         raise ConfigError(f"numerics.dt_min: got {numerics['dt_min']:g}; allowed: below numerics.dt_max "
                           f"({numerics['dt_max']:g} s)")
     SCENE_TYPES[st].check(scene, numerics["dx"])  # the scene's own geometry and resolution checks
+    if scene.get("geometry") == "axisymmetric":
+        _check_axisymmetric(numerics)
     cfg = Config(st, Section("scene", scene), Section("material", material), Section("numerics", numerics),
                  Section("run", run), tuple(float(c) for c in g), source)
     return cfg

@@ -22,6 +22,7 @@ class Scene:
     periodic_x: tuple | None = None        # (x0, x1) periodic interval [m]
     gravity: tuple | None = None           # overrides the config's gravity (e.g. a driving force)
     circles: list = field(default_factory=list)  # list[Circle]: bars across the section
+    axisymmetric: bool = False             # x = (r, z) in a meridional half-plane r >= 0 (method.md section 13)
     info: dict = field(default_factory=dict)
 
 
@@ -34,7 +35,7 @@ class SceneType:
     params: tuple           # tuple[Param, ...]: the keys of the config's scene section
     check: Callable         # (validated scene values: dict, dx) -> None; raises ConfigError
     build: Callable         # cfg -> Scene
-    metrics: type           # the Metrics subclass that measures a run
+    metrics: Callable       # (cfg, scene, sim) -> the Metrics that measures a run (a Metrics subclass)
     fluid_area: Callable    # the config's scene section -> the fluid's area at the start [m^2]
 
 

@@ -1,5 +1,9 @@
-"""The slump-flow test (BS EN 12350-8), vertical section through the cone's axis: parameters,
-checks, particles and walls, and the spread and T500 it reports."""
+"""The slump-flow test (BS EN 12350-8): parameters, checks, particles and walls, and the measures.
+
+Two geometries (``scene.geometry``): ``plane``, the paper's vertical section through the cone's
+axis (a 2D flow: the spread and T500 of a section), and ``axisymmetric``, the cone itself in the
+(r, z) half-plane (method.md section 13: the standard's diameter SF, T500 and the EN 206 classes,
+measured by :class:`~scc_taichi.scenes.slump_flow_metrics.SlumpFlowMetrics`)."""
 from __future__ import annotations
 
 import math
@@ -23,6 +27,8 @@ PARAMS = (
     P("headroom", 0.05, float, "m", "domain height above the cone top", lo=0.0, hi=100.0),
     P("cone_wall", "free_slip", str, "-", "mirror velocity rule on the cone (the standard wets the cone)",
       choices=("free_slip", "paper", "no_slip")),
+    P("geometry", "plane", str, "-", "plane: the vertical section (the paper); axisymmetric: the cone in (r, z), "
+      "the standard's test (diameter SF, T500, EN 206 classes)", choices=("plane", "axisymmetric")),
 )
 
 
@@ -44,7 +50,8 @@ def build(cfg) -> Scene:
     rises at ``lift_speed``."""
     s, dx = cfg.scene, cfg.numerics.dx
     rb, rt, H = s.base_diameter / 2, s.top_diameter / 2, s.height
-    poly = np.array([[-rb, 0.0], [rb, 0.0], [rt, H], [-rt, H]])
+    axi = s.geometry == "axisymmetric"
+    poly = np.array([[0.0 if axi else -rb, 0.0], [rb, 0.0], [rt, H], [0.0 if axi else -rt, H]])
     fluid = lattice_in(poly, dx)  # centres at (i + 1/2) dx: symmetric about the axis
     slope = (rb - rt) / H  # inward x per unit height
 
@@ -56,13 +63,18 @@ def build(cfg) -> Scene:
                     t_start=s.hold_time, rule=s.cone_wall)
 
     L = s.floor_half_length
-    walls = [Wall((-L, 0.0), (L, 0.0), name="floor"), side(-1), side(+1)]
     rho, g = cfg.material.density, -cfg.gravity[1]
     top = H + s.headroom
-    domain = (-L, L, 0.0, top)
-    view = (-L, L, -0.02, max(0.35, top))
-    return Scene("slump", fluid, walls, domain, view, pressure=hydrostatic(fluid, H, rho, g),
-                 info={"area": float(fluid_area(s)), "cone_top": H + s.gap})
+    if axi:  # the half-plane r >= 0: the axis is a symmetry line
+        walls = [Wall((0.0, 0.0), (L, 0.0), name="floor"), Wall((0.0, top), (0.0, 0.0), name="axis", rule="symmetry"),
+                 side(+1)]
+        domain, view = (0.0, L, 0.0, top), (0.0, L, -0.02, max(0.35, top))
+    else:
+        walls = [Wall((-L, 0.0), (L, 0.0), name="floor"), side(-1), side(+1)]
+        domain, view = (-L, L, 0.0, top), (-L, L, -0.02, max(0.35, top))
+    return Scene("slump", fluid, walls, domain, view, pressure=hydrostatic(fluid, H, rho, g), axisymmetric=axi,
+                 info={"area": float(fluid_area(s)), "cone_top": H + s.gap,
+                       "cone_volume": float(cone_volume(s))})
 
 
 class SlumpMetrics(Metrics):
@@ -109,7 +121,24 @@ class SlumpMetrics(Metrics):
 
 
 def fluid_area(s) -> float:
-    return 0.5 * (s.base_diameter + s.top_diameter) * s.height
+    """The concrete's area in the scene's plane: the section (plane), the half-section (axisymmetric)."""
+    full = 0.5 * (s.base_diameter + s.top_diameter) * s.height
+    return 0.5 * full if s.geometry == "axisymmetric" else full
 
 
-TYPE = SceneType("slump", PARAMS, check, build, SlumpMetrics, fluid_area)
+def cone_volume(s) -> float:
+    """The frustum's volume pi H (R_b^2 + R_b R_t + R_t^2) / 3 [m^3] (5.50 L for the standard cone)."""
+    rb, rt = s.base_diameter / 2, s.top_diameter / 2
+    return math.pi * s.height * (rb * rb + rb * rt + rt * rt) / 3.0
+
+
+def metrics(cfg, scene, sim):
+    """The plane section's spread, or the standard's diameter for the axisymmetric cone."""
+    if scene.axisymmetric:
+        from .slump_flow_metrics import SlumpFlowMetrics
+
+        return SlumpFlowMetrics(cfg, scene, sim)
+    return SlumpMetrics(cfg, scene, sim)
+
+
+TYPE = SceneType("slump", PARAMS, check, build, metrics, fluid_area)

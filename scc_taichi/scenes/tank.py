@@ -1,4 +1,5 @@
-"""The hydrostatic tank: a fluid column at rest, and its pressure against rho g depth."""
+"""The hydrostatic tank: a fluid column at rest, and its pressure against rho g depth; with
+``scene.geometry`` axisymmetric, a cylinder of radius ``width`` (its left wall the axis)."""
 from __future__ import annotations
 
 import numpy as np
@@ -12,6 +13,8 @@ PARAMS = (
     P("width", 0.1, float, "m", "tank width", lo=0.005, hi=10.0),
     P("fluid_height", 0.1, float, "m", "fluid depth H", lo=0.005, hi=10.0),
     P("wall_height", 0.12, float, "m", "tank wall height", lo=0.005, hi=10.0),
+    P("geometry", "plane", str, "-", "plane (a 2D tank) or axisymmetric (a cylinder of radius width)",
+      choices=("plane", "axisymmetric")),
 )
 
 
@@ -28,11 +31,13 @@ def build(cfg) -> Scene:
     s, dx = cfg.scene, cfg.numerics.dx
     W, H, Hw = s.width, s.fluid_height, s.wall_height
     fluid = lattice_in(np.array([[0, 0], [W, 0], [W, H], [0, H]], float), dx)
-    walls = [Wall((0.0, 0.0), (W, 0.0), name="floor"), Wall((0.0, 0.0), (0.0, Hw), name="left"),
+    axi = s.geometry == "axisymmetric"
+    walls = [Wall((0.0, 0.0), (W, 0.0), name="floor"),
+             Wall((0.0, 0.0), (0.0, Hw), name="axis" if axi else "left", rule="symmetry" if axi else ""),
              Wall((W, 0.0), (W, Hw), name="right")]
     rho, g = cfg.material.density, -cfg.gravity[1]
     return Scene("tank", fluid, walls, (0.0, W, 0.0, Hw), (-0.01, W + 0.01, -0.01, Hw + 0.01),
-                 pressure=hydrostatic(fluid, H, rho, g), info={"fluid_height": H, "width": W})
+                 pressure=hydrostatic(fluid, H, rho, g), axisymmetric=axi, info={"fluid_height": H, "width": W})
 
 
 class TankMetrics(Metrics):

@@ -26,12 +26,12 @@ RESTARTS = 4  # recomputations of the true residual in a Jacobi / deflated solve
 
 @ti.data_oriented
 class CG:
-    def __init__(self, state, nbrs, dim: int, deflation_cell: float = 0.0):
+    def __init__(self, state, nbrs, dim: int, deflation_cell: float = 0.0, row_diag: bool = False):
         """dim: 1 (pressure) or 2 (velocity); deflation_cell > 0: the deflated preconditioners'
-        aggregate edge [m] (0: none)."""
+        aggregate edge [m] (0: none); row_diag: rows with a per-component diagonal (RowOperator)."""
         self.n = n = state.n_fluid
         self.dim = dim
-        self.op = RowOperator(state, nbrs, dim)
+        self.op = RowOperator(state, nbrs, dim, row_diag)
         self.defl = Deflation(self.op, deflation_cell) if deflation_cell > 0 else None
         self.has_coarse = self.defl is not None  # (compile-time in kernels that set the space up)
         self.x = ti.Vector.field(dim, float, shape=n)

@@ -28,7 +28,7 @@ from .. import kernels as K
 from ..boundary import Boundary, image_capacity
 from ..neighbors import NeighbourSearch
 from ..rheology import cross, shear_rate
-from ..state import ParticleState
+from ..state import ParticleState, np_real
 from .cg import CG
 from .policy import PreconditionerPolicy
 from .precond import DEFLATED, DEFLATION_CELLS, PRECONDITIONERS, SSOR, SSOR_DEFLATED
@@ -43,6 +43,8 @@ VISC_MAX_ITER = 2000    # the viscous CG's iteration limit
 SHIFT_A = 2.0           # A in D = A h U dt of the Fickian shift (eq. (43))
 SHIFT_MAX = 0.1         # the largest shift of a step, in dx
 WAVE_FACTOR = 0.02      # C_w of the surface-wave bound dt <= C_w sqrt(h_0 / g) (eq. (49), measured on resting water)
+AXIS_R_MIN = 0.25       # axisymmetric: the radius in the 1/r terms is at least this, in dx (the wall safety
+                        # net keeps particles numerics.wall_min_distance off the axis; method.md section 13)
 
 
 class SolverError(RuntimeError):
@@ -113,7 +115,15 @@ class ISPH:
         self.repulsion = (5.0 * float(np.linalg.norm(self.g)) * H, 0.5 * self.dx)
         coarse = DEFLATION_CELLS * self.dx if num.preconditioner in ("deflated", "ssor_deflated", "auto") else 0.0
         self.cg_p = CG(st, self.nbrs, 1, coarse)
-        self.cg_u = CG(st, self.nbrs, 2, coarse) if self.implicit else None
+        # axisymmetric (method.md section 13): x = (r, z); particle i is a ring of volume 2 pi dx^2 r0_i,
+        # r0_i its radius at the start (ring_r0, by particle id), and plane volume dx^2 r0_i / r_i (eq. (50))
+        self.axi = bool(scene.axisymmetric)
+        self.r_min = AXIS_R_MIN * self.dx
+        self.ring_r0 = np.asarray(scene.fluid[:, 0], dtype=float).copy() if self.axi else np.ones(n_f)
+        self.r0 = ti.field(float, shape=n_f if self.axi else 1)
+        if self.axi:
+            self.r0.from_numpy(self.ring_r0.astype(np_real()))
+        self.cg_u = CG(st, self.nbrs, 2, coarse, row_diag=self.axi) if self.implicit else None
         self.policy = PreconditionerPolicy(num.preconditioner)
         self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
         self.du = ti.Vector.field(2, float, shape=n_f)    # scratch: velocity increments [m/s]
@@ -136,6 +146,7 @@ class ISPH:
         self.cg_shortfalls = {"pressure": 0, "viscous": 0}
         self.cg_iterations = {"pressure": 0, "viscous": 0}  # summed over the run's steps
         self.wall_corrections = 0  # particles put back by Boundary.keep_out (should stay 0)
+        self.max_neighbours = 0    # the most neighbours a particle had (the table holds nbrs.width)
         self.dt_bounds = dict.fromkeys(DT_BOUNDS, 0)  # steps taken, by the bound that set their dt
         self.dt_bound = "fixed" if num.dt_fixed > 0 else "initial"  # ... of the next step
         self.timings = {k: 0.0 for k in STAGES}
@@ -178,6 +189,8 @@ class ISPH:
         if self.step_count % num.sort_every == 0:
             self._sort_fluid()
         self.bnd.set_time(self.t)
+        if self.axi:
+            self._plane_volumes()
         over = self.bnd.build()
         if over:
             raise SolverError(f"mirror-particle buffer full ({self.state.image_capacity} slots, {over} more "
@@ -186,6 +199,7 @@ class ISPH:
         if outside:
             raise SolverError(f"{outside} particle(s) left the domain {self._fmt_bounds()} at t = {self.t:.4f} s"
                               f"{self._where_bad()}")
+        self.max_neighbours = max(self.max_neighbours, int(self.nbrs.max_nn[None]))
         if overflow:
             speed = self.last.max_speed if self.last else 0.0
             raise SolverError(f"{overflow} particle(s) have more than {self.nbrs.width} neighbours at "
@@ -198,7 +212,8 @@ class ISPH:
         if self.implicit:
             self._visc_kind = PRECONDITIONERS[self.policy.for_viscous(self.step_count)]
         omega = self.cfg.numerics.ssor_omega if self._visc_kind >= SSOR else 1.0
-        self._predict(dt, float(self.g[0]), float(self.g[1]), self._image_shift(dt), *self.repulsion, omega)
+        self._predict(dt, float(self.g[0]), float(self.g[1]), self._image_shift(dt), *self.repulsion, omega,
+                      0.0 if self.axi else 1.0)
         if self.implicit:
             self._visc_kind = self.cg_u.deflate(self._visc_kind)
 
@@ -312,12 +327,13 @@ class ISPH:
 
     # ================================================================== kernels: stages 1-2
     @ti.kernel
-    def _predict(self, dt: float, gx: float, gy: float, shift: float, D: float, r0: float, omega: float):
+    def _predict(self, dt: float, gx: float, gy: float, shift: float, D: float, r0: float, omega: float,
+                 d0: float):
         """Stages 1-2 in one launch, each part a top-level loop. Implicit: mu_eff from u^n (eq.
         (5), lagged: from u* it would see the whole increment dt g as shear against a no-slip
         wall). Incremental: grad p^n / rho (eq. (26)). Then u*, the repulsive walls' force (the
         foil), the images' velocity; explicit (the paper): mu_eff and tau from u*. Implicit: the
-        viscous system (eq. (27)) and its compaction."""
+        viscous system (eq. (27); axisymmetric (53)) and its compaction (d0: its diagonal's constant)."""
         if ti.static(self.implicit):
             self.bnd.images_velocity_f(0.0)
             self._viscosity_f()
@@ -333,7 +349,7 @@ class ISPH:
         self.bnd.images_copy_scalars_f()
         if ti.static(self.implicit):
             self._assemble_viscous_f(dt, shift)
-            self.cg_u.op.compact_f(1.0, True, omega)
+            self.cg_u.op.compact_f(d0, True, omega)
 
     @ti.func
     def _body_force_f(self, dt, gx, gy):
@@ -362,14 +378,17 @@ class ISPH:
 
     @ti.func
     def _viscosity_f(self):
-        """gammadot (eq. (4)) and mu_eff (eq. (5)) from the current velocity; tau for the explicit
-        step. Corrected (numerics.velocity_gradient): grad u times L_i^T (eq. (21)), exact for a
+        """gammadot (eq. (4); axisymmetric with the hoop rate, eq. (54)) and mu_eff (eq. (5)) from
+        the current velocity; tau for the explicit step. Corrected (numerics.velocity_gradient): grad u times L_i^T (eq. (21)), exact for a
         linear field where the kernel is cut."""
         for i in range(self.state.n_fluid):
             L = self.grad_u(i)
             if ti.static(self.u_corrected):
                 L = L @ self.nbrs.Lc[i].transpose()
             gd = shear_rate(L)
+            if ti.static(self.axi):  # D_thetatheta = u_r / r (eq. (54))
+                hoop = self.state.u[i][0] / self._rad(i)
+                gd = ti.sqrt(gd * gd + 2.0 * hoop * hoop)
             mu = cross(gd, self.mu_p, self.tau_y, self.mu0, self.n_cross)
             self.state.gammadot[i] = gd
             self.state.mu[i] = mu
@@ -396,7 +415,7 @@ class ISPH:
     @ti.func
     def _assemble_viscous_f(self, dt, shift):
         """w_ik = -dt m (mu_i + mu_k) F_ik / rho^2 ; b_i = u*_i + sum_k w_ik (constant part of u_k)
-        (eq. (27)). Initial guess x = u^n + dt a^{n-1}: the velocity the last step's acceleration
+        (eq. (27)); axisymmetric: the rows of eq. (53). Initial guess x = u^n + dt a^{n-1}: the velocity the last step's acceleration
         predicts. At mu_0 the system is stiff (dt mu_0 / (rho h^2) ~ 1e5) and u** is close to
         u^{n+1}, not to u* (which carries the whole dt (g - grad p / rho) the viscous stress
         cancels); the prediction halves the CG iterations of a creeping flow."""
@@ -411,9 +430,20 @@ class ISPH:
             self.img_c[j - nf] = self.state.beta[j] + gs - self.state.A[j] @ gs
         for i in range(nf):
             b = self.state.u[i]
+            phi = 1.0
+            if ti.static(self.axi):  # row i times phi_i = V_i r_i / dx^2 (eq. (53))
+                ri = self._rad(i)
+                phi = self.state.vol[i] * ri
+                b *= phi
+                op.e[i] = ti.Vector([phi * (1.0 + dt * self.state.mu[i] / (self.rho * ri * ri)), phi])
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
-                w = c * (self.state.mu[i] + self.state.mu[j]) * self.nbrs.F[i, k]
+                w = 0.0
+                if ti.static(self.axi):
+                    w = c * self.state.vol[i] * (self._rad(i) * self.state.mu[i] + self._rad(j) * self.state.mu[j]) \
+                        * self.nbrs.F[i, k]
+                else:
+                    w = c * (self.state.mu[i] + self.state.mu[j]) * self.nbrs.F[i, k]
                 op.w[i, k] = w
                 if j >= nf:
                     b += w * self.img_c[j - nf]
@@ -479,18 +509,39 @@ class ISPH:
 
     @ti.func
     def _ppe_row(self, i, c):
-        """Row i of the PPE: w_ik = c F_ik (eq. (25)), its Dirichlet flag and diagonal shift
-        (eq. (14)); returns the flag."""
+        """Row i of the PPE: w_ik = c F_ik (eq. (25); axisymmetric (52)), its Dirichlet flag and
+        diagonal shift (eq. (14)); returns the flag."""
         op = self.cg_p.op
         ws = 0.0
         for k in range(self.nbrs.nn[i]):
-            w = c * self.nbrs.F[i, k]
+            w = self._ppe_w(i, k, c)
             op.w[i, k] = w
             ws += w
         f, sh = self._blend_row(i, ws)
         op.fixed[i] = f
         op.shift[i] = sh
         return f
+
+    @ti.func
+    def _ppe_w(self, i, k, c):
+        """w_ik of the PPE: c F_ik (eq. (25)); axisymmetric c F_ik V_i (r_i + r_k) / (2 dx^2) (eq. (52)),
+        symmetric in i and k (F_ik carries V_k)."""
+        w = c * self.nbrs.F[i, k]
+        if ti.static(self.axi):
+            w *= 0.5 * self.state.vol[i] * (self._rad(i) + self._rad(self.nbrs.nbr[i, k]))
+        return w
+
+    @ti.func
+    def _rad(self, j):
+        """The radius of slot j in the 1/r terms: its source's, at least AXIS_R_MIN dx (images
+        take their source's radius: the axis mirror's is the same, and the rows stay symmetric)."""
+        return ti.max(self.state.x[self.state.src[j]][0], self.r_min)
+
+    @ti.kernel
+    def _plane_volumes(self):
+        """Axisymmetric: V_i / dx^2 = r0_i / r_i (eq. (50)), at r^n, before the images copy it."""
+        for i in range(self.state.n_fluid):
+            self.state.vol[i] = self.r0[self.state.pid[i]] / self._rad(i)
 
     @ti.func
     def _assemble_ppe_f(self, dt, rows: ti.template()):
@@ -506,12 +557,18 @@ class ISPH:
             b = 0.0
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
-                w = c * self.nbrs.F[i, k]
-                div -= self.V * (self.state.u[i] - self.state.u[j]).dot(self.nbrs.gw[i, k])
+                w = self._ppe_w(i, k, c)
+                if ti.static(self.axi):  # the flux form of (1/r) div (r u), r signed (eq. (51))
+                    div -= self.V * (self.state.x[i][0] * self.state.u[i]
+                                     - self.state.x[j][0] * self.state.u[j]).dot(self.nbrs.gw[i, k])
+                else:
+                    div -= self.V * (self.state.u[i] - self.state.u[j]).dot(self.nbrs.gw[i, k])
                 if j >= self.state.n_fluid:
                     b += w * self.state.cp[j]
                 if ti.static(self.incremental):
                     b += w * (self.state.p[i] - self.state.p[j])
+            if ti.static(self.axi):  # the row times V_i r_i / dx^2 (eq. (52))
+                div *= self.state.vol[i]
             self.cg_p.b[i] = ti.Vector([-div / dt + b])
             self.cg_p.x[i] = ti.Vector([self.state.p[i]])
             nfs += self.cg_p.op.fixed[i]
@@ -752,7 +809,7 @@ class ISPH:
                 "us_per_particle_step": 1e6 * sum(self.timings.values()) / (n * self.state.n_fluid),
                 "stage_seconds": dict(self.timings), "cg_shortfalls": dict(self.cg_shortfalls),
                 "cg_iterations_per_step": {k: v / n for k, v in self.cg_iterations.items()},
-                "wall_corrections": self.wall_corrections,
+                "wall_corrections": self.wall_corrections, "max_neighbours": self.max_neighbours,
                 "viscous_deflation_fallbacks": self.policy.fallbacks,
                 "steps_by_dt_bound": {k: v for k, v in self.dt_bounds.items() if v}}
 
@@ -762,6 +819,7 @@ class ISPH:
         return {"t": self.t, "step": self.step_count, "dt": self.dt, "dt_bound": self.dt_bound,
                 "timings": dict(self.timings), "cg_shortfalls": dict(self.cg_shortfalls),
                 "cg_iterations": dict(self.cg_iterations), "wall_corrections": self.wall_corrections,
+                "max_neighbours": self.max_neighbours,
                 "dt_bounds": dict(self.dt_bounds), "policy": self.policy.state()}
 
     def restore_counters(self, c: dict):
@@ -772,6 +830,7 @@ class ISPH:
         self.cg_shortfalls.update(c["cg_shortfalls"])
         self.cg_iterations.update(c["cg_iterations"])
         self.wall_corrections = int(c["wall_corrections"])
+        self.max_neighbours = int(c.get("max_neighbours", 0))
         self.dt_bounds.update(c["dt_bounds"])
         self.policy.restore(c["policy"])
         self.bnd.set_time(self.t)

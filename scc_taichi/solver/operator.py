@@ -2,11 +2,12 @@
 
 Both implicit systems of the step (method.md section 7, eq. (33)) have, for fluid row i,
 
-    (M x)_i = (d0 + s_i) x_i + sum_k w_ik (x_i - A_k x_src(k))
+    (M x)_i = (d0 + s_i) x_i + diag(e_i) x_i + sum_k w_ik (x_i - A_k x_src(k))
 
 over the neighbours k of i (fluid or image), ``src(k)`` the fluid particle that k images, A_k its
-rule (I for fluid neighbours and ghosts; 0, -I or a reflection for wall mirrors) and s_i a
-diagonal shift (the blended free surface, eq. (14)). Dirichlet rows (``fixed``) are masked out.
+rule (I for fluid neighbours and ghosts; 0, -I or a reflection for wall mirrors), s_i a
+diagonal shift (the blended free surface, eq. (14)) and e_i a per-component diagonal (only where
+the operator is built with ``row_diag``: the axisymmetric viscous rows, eq. (53)). Dirichlet rows (``fixed``) are masked out.
 
 The solver writes the weights ``w`` per neighbour slot; :meth:`RowOperator.compact` turns the
 table into per-row diagonal blocks D_i (a row's own images land there) and couplings in CSR form:
@@ -25,7 +26,7 @@ from ..neighbors import exclusive_scan
 
 @ti.data_oriented
 class RowOperator:
-    def __init__(self, state, nbrs, dim: int):
+    def __init__(self, state, nbrs, dim: int, row_diag: bool = False):
         self.st = state
         self.nb = nbrs
         self.n = n = state.n_fluid
@@ -34,6 +35,8 @@ class RowOperator:
         self.w = ti.field(float, shape=(n, width))      # assembled by the solver, per neighbour slot
         self.fixed = ti.field(ti.i32, shape=n)          # Dirichlet rows (x = 0)
         self.shift = ti.field(float, shape=n)           # s_i, added to row i's diagonal
+        self.row_diag = bool(row_diag)                  # (compile-time)
+        self.e = ti.Vector.field(dim, float, shape=n if row_diag else 1)  # e_i, per component
         self.D = ti.Matrix.field(dim, dim, float, shape=n)
         self.dtil = ti.field(float, shape=n)            # D~_i = tr(D_i) / (dim omega) (Jacobi: omega = 1)
         self.sq = ti.field(float, shape=n)              # sqrt(D~_i)
@@ -116,6 +119,9 @@ class RowOperator:
                             self.cr[slot] = rule
             if ti.static(not write):
                 D = (d0 + self.shift[i] + wsum - own) * I
+                if ti.static(self.row_diag):
+                    for a in ti.static(range(self.dim)):
+                        D[a, a] += self.e[i][a]
                 if ti.static(use_rule and self.dim > 1):
                     if own_rule:
                         for k in range(self.nb.nn[i]):
@@ -233,6 +239,8 @@ class RowOperator:
             out[i] = ti.zero(out[i])
             if not self.fixed[i]:
                 acc = d0 * v[i]
+                if ti.static(self.row_diag):
+                    acc += self.e[i] * v[i]
                 for k in range(self.nb.nn[i]):
                     j = self.nb.nbr[i, k]
                     s = self.st.src[j]

@@ -1,0 +1,153 @@
+"""The axisymmetric geometry (method.md section 13) against exact solutions: the operators on
+manufactured fields (particles next to the axis included), the projection's spectrum, the
+hydrostatic cylinder."""
+import math
+
+import numpy as np
+import pytest
+
+from conftest import TABLE1, WATER, fresh_taichi, make_config
+from scc_taichi import config, scenes
+from scc_taichi.params import ConfigError
+from scc_taichi.solver import ISPH
+
+W, H, DX = 0.06, 0.06, 0.003
+CYL = {"type": "tank", "width": W, "fluid_height": H, "wall_height": 0.08, "geometry": "axisymmetric"}
+
+
+def _sim(scene=CYL, material=WATER, gravity=None, **numerics):
+    fresh_taichi()
+    cfg = make_config(scene, material, {"dx": DX, **numerics}, gravity=gravity)
+    return ISPH(cfg, scenes.build(cfg))
+
+
+def _interior(sim, x, walls=("right",)):
+    """Particles whose support is clear of the right wall and the top (the axis and floor images
+    extend a field symmetric in r and z exactly: they stay in)."""
+    return (x[:, 0] < W - sim.R) & (x[:, 1] < H - sim.R)
+
+
+def _set(field, values, n):
+    a = field.to_numpy()
+    a[:n] = values
+    field.from_numpy(a)
+
+
+# manufactured pressures, even in r (as a pressure on the axis is) and their 3D Laplacians
+FIELDS = {"r^2 + z^2": (lambda r, z: r**2 + z**2, lambda r, z: 6.0 + 0 * r),
+          "r^2 z^2 / H^2": (lambda r, z: r**2 * z**2 / H**2, lambda r, z: (4.0 * z**2 + 2.0 * r**2) / H**2),
+          "r^4 / H^2 + z^2": (lambda r, z: r**4 / H**2 + z**2, lambda r, z: 16.0 * r**2 / H**2 + 2.0)}
+
+
+def test_the_pressure_laplacian_has_its_hoop_term():
+    """The PPE rows (eq. (52)) as a Laplacian, -rho (A p)_i / (V_i r_i), on the particles clear of
+    the right wall and the top, near the axis included (their images across the axis complete
+    the support): p = r^2 + z^2 gives 6 (a plane operator 4), r^2 z^2 / H^2 gives (4 z^2 + 2 r^2) / H^2,
+    r^4 / H^2 + z^2 gives 16 r^2 / H^2 + 2, each within 2 % of its scale (6, the largest
+    exact value) from the second column on (on a lattice: the plane Shao-Lo form itself
+    is off by tens of % on disordered particles, axis or not). The
+    column next to the axis (r = dx / 2) is off by more: the flux form's weights (r_i + r_k) / 2
+    meet |r|'s kink inside its support (method.md section 13); measured 19 / 8.6 / 5.7 %, and it
+    is held to that (25 %). Measured from the second column on: 1.5 / 1.3 / 0.6 %."""
+    sim = _sim(gravity=[0.0, 0.0])
+    sim.find_neighbours()
+    nf, ni = sim.state.n_fluid, sim.state.n_img[None]
+    x = sim.state.x.to_numpy()[: nf + ni]
+    ok = _interior(sim, x[:nf])
+    first = ok & (x[:nf, 0] < DX)
+    rest = ok & ~first
+    assert first.sum() >= 10 and (rest & (x[:nf, 0] < 2 * DX)).sum() >= 10
+    nn, nbr, src = sim.nbrs.nn.to_numpy(), sim.nbrs.nbr.to_numpy(), sim.state.src.to_numpy()
+    phi = sim.state.vol.to_numpy()[:nf] * np.maximum(x[:nf, 0], 0.25 * DX)
+    for name, (f, lap_exact) in FIELDS.items():
+        p = f(x[:, 0], x[:, 1])   # even in r and z: every image's value is its source's
+        _set(sim.state.p, p, nf + ni)
+        sim.assemble_ppe(1.0)
+        w = sim.cg_p.op.w.to_numpy()
+        lap = np.array([-sim.rho * np.sum(w[i, :nn[i]] * (p[i] - p[src[nbr[i, :nn[i]]]])) / phi[i] for i in range(nf)])
+        exact = lap_exact(x[:nf, 0], x[:nf, 1])
+        scale = np.abs(exact[ok]).max()
+        err = np.abs(lap - exact) / scale
+        assert err[rest].max() < 0.02, (name, err[rest].max())
+        assert err[first].max() < 0.25, (name, err[first].max())
+
+
+def test_the_divergence_and_shear_rate_have_their_hoop_terms():
+    """u = (a r, -2 a z) has zero divergence and shear rate sqrt(12) a (sqrt(10) a without
+    D_thetatheta = u_r / r); u = (a r, 0) has divergence 2 a (a plane operator gives a). The
+    divergence from the PPE's right-hand side (eq. (51): b_i = -V_i div(r u)_i / dt with no
+    gravity and p = 0), the shear rate from the viscosity kernel (eq. (54)); within 2 % of a on
+    the particles clear of the right wall, the top and the floor (whose images take the wall's
+    velocity, not the field's), the column next to the axis included. Measured: 2e-6 a and
+    0.12 % (divergences), 1e-7 (shear rate)."""
+    sim = _sim(gravity=[0.0, 0.0])
+    sim.find_neighbours()
+    nf, ni = sim.state.n_fluid, sim.state.n_img[None]
+    x = sim.state.x.to_numpy()[: nf + ni]
+    ok = _interior(sim, x[:nf]) & (x[:nf, 1] > sim.R)
+    assert (x[:nf][ok, 0] < DX).sum() >= 5
+    a = 2.0
+    r_i = np.maximum(x[:nf, 0], 0.25 * DX)
+    vol = sim.state.vol.to_numpy()[:nf]
+    for uz, div_exact in ((-2.0, 0.0), (0.0, 2.0 * a)):
+        u = np.column_stack([a * x[:nf, 0], uz * a * x[:nf, 1]])
+        _set(sim.state.u, u, nf)
+        _set(sim.state.p, 0.0, nf + ni)
+        sim.bnd.images_velocity(0.0)  # the axis images: u_r -> -u_r, the field's own extension
+        sim.assemble_ppe(1.0)
+        div = -sim.cg_p.b.to_numpy()[:nf, 0] / (vol * r_i)
+        err = np.abs(div[ok] - div_exact) / a
+        assert err.max() < 0.02, (uz, err.max())
+        if uz:
+            sim.compute_viscosity()
+            gd = sim.state.gammadot.to_numpy()[:nf]
+            rel = np.abs(gd[ok] - math.sqrt(12) * a) / (math.sqrt(12) * a)
+            assert rel.max() < 0.02, rel.max()
+
+
+def test_the_axisymmetric_projection_grows_no_mode():
+    """K = -A^-1 D G of the resting water cylinder with the axisymmetric rows (eqs. (51)-(52)):
+    eigenvalues in [0, 1.3) and the incremental step's growth per step at most 1 + 1e-9, on a
+    lattice. The divergence's point form div u + u_r / r in place of the flux form (1/r) div(r u)
+    had a mode on the two columns next to the axis that grew by 1.025 a step (the water
+    cylinder blew up at 0.3 s)."""
+    from benchmarks.projection_modes import axisymmetric_operators, spectrum
+
+    sim = _sim(scene=dict(CYL, width=0.05, fluid_height=0.05), dx=0.005)
+    r, _, _ = spectrum(*axisymmetric_operators(sim))
+    assert r["lambda_min"] > -1e-4 and r["lambda_max"] < 1.3, r
+    assert r["growth_per_step_incremental"] < 1.0 + 1e-9, r
+
+
+@pytest.mark.slow
+def test_hydrostatic_cylinder_after_one_second():
+    """Water at rest in a cylinder (radius 60 mm, depth 60 mm, 3 mm): after 1 s the pressure
+    within 2 % of rho g (h - z) below the top two layers, no particle across the axis or a wall,
+    no wall correction, the largest speed below 1e-4 sqrt(g h). Measured: 0.6 %, 1.4e-5 m/s."""
+    sim = _sim(ppe_tol=3e-6, visc_tol=1e-7)
+
+    def inside():
+        x = sim.state.x.to_numpy()[: sim.state.n_fluid]
+        assert x[:, 0].min() > 0 and x[:, 0].max() < W and x[:, 1].min() > 0, "a particle crossed a wall"
+
+    while sim.t < 1.0:
+        sim.step()
+        inside()
+    assert sim.wall_corrections == 0
+    snap = sim.snapshot()
+    x, p, u = snap["x"], snap["p"], snap["u"]
+    speed = np.linalg.norm(u, axis=1).max()
+    assert speed < 1e-4 * math.sqrt(9.81 * H), speed
+    ys = x[snap["fs"].astype(bool), 1].mean()
+    below = x[:, 1] < ys - 1.5 * DX
+    exact = 1000 * 9.81 * (ys - x[below, 1])
+    rel = np.abs(p[below] - exact) / exact
+    assert rel.max() < 0.02, rel.max()
+
+
+def test_axisymmetric_numerics_are_checked():
+    """The options without a cylindrical form here are refused in one line naming the field."""
+    base = {"scene": dict(CYL), "material": TABLE1}
+    for key, value in (("viscous", "explicit"), ("wall_model", "repulsive"), ("pressure_gradient", "symmetric")):
+        with pytest.raises(ConfigError, match=f"numerics.{key}: got '{value}'; allowed with scene.geometry"):
+            config.from_dict(dict(base, numerics={key: value}))
