@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint, io, metrics, progress, render, report, scenes, vtk
+from .scenes.slump_flow_metrics import SlumpFlowMetrics
 from .solver import ISPH, SolverError
 
 
@@ -130,7 +131,7 @@ class _Run:
         self.vtk = vtk.Writer(self.run_dir, self.scene, sim.table.h_tab.to_numpy(), vtk_entries) if self.vtk_ts else None
         snap = sim.snapshot()
         if loop is None and self.frame_ts and self.frame_ts[0] <= 0.0:
-            self.draw(snap, 0.0)
+            self.draw(snap, 0.0, views=0.0 in self.r.frame_times)
             self.next_frame = 1
         if loop is None and self.vtk:
             self.vtk.frame(snap, 0.0)
@@ -155,16 +156,21 @@ class _Run:
         return meta["loop"]
 
     def _set_up_frames(self):
-        """The renderer (when the run renders fields), the colour ranges and the frame times."""
+        """The renderer (when the run renders fields), the colour ranges and the frame times; for an
+        axisymmetric scene the section frames mirrored about the axis, for the axisymmetric slump the
+        3D view too."""
         r, scene = self.r, self.scene
-        self.renderer = None
+        self.renderer = self.surface = None
         self.frame_paths = {f: [] for f in r.fields}
         if r.render and r.fields:
-            self.renderer = render.Renderer(scene.view, r.resolution, self.sim.state.n_fluid, self.cfg.numerics.dx,
-                                            r.renderer, len(render.outline(scene, 0.0)))
+            n = len(render.section_points(scene, self.scene.fluid))
+            self.renderer = render.Renderer(render.section_view(scene), r.resolution, n, self.cfg.numerics.dx,
+                                            r.renderer, len(render.section_outline(scene, 0.0)))
             if self.renderer.notice:
                 self.log(self.renderer.notice)
             (self.run_dir / "frames").mkdir(exist_ok=True)
+            if isinstance(self.mets, SlumpFlowMetrics):  # GGUI as the frames have it (a failed start is said once)
+                self.surface = render.SurfaceView(scene.view[1], scene.view[3], r.resolution, self.renderer.backend)
         self.ranges = render.field_ranges(self.cfg, scene)
         self.frame_ts = _frame_times(r, r.t_end) if self.renderer else []
 
@@ -218,24 +224,41 @@ class _Run:
         return self.r.stop_at_rest and at_rest(self.cfg, self.mets, snap, row, self.fronts, sim.t)
 
     def frame(self, snap):
-        """Draw the frame due now and skip the frame times it covers."""
-        self.draw(snap, self.sim.t)
+        """Draw the frame due now and skip the frame times it covers (the views too where one of them
+        is in ``run.frame_times``)."""
+        covered = []
         while self.next_frame < len(self.frame_ts) and self.frame_ts[self.next_frame] <= self.sim.t + 1e-9:
+            covered.append(self.frame_ts[self.next_frame])
             self.next_frame += 1
+        wanted = {round(float(t), 9) for t in self.r.frame_times}
+        self.draw(snap, self.sim.t, views=any(t in wanted for t in covered))
 
-    def draw(self, snap, t):
-        """One PNG per field of ``run.fields`` into frames/."""
-        cfg, r = self.cfg, self.r
-        walls = render.outline(self.scene, t)
+    def draw(self, snap, t, views=False):
+        """One PNG per field of ``run.fields`` into frames/; with ``views`` (the axisymmetric slump) the
+        top view and the 3D view of the same index."""
+        cfg, r, scene = self.cfg, self.r, self.scene
+        walls = render.section_outline(scene, t)
         values = {"velocity": np.linalg.norm(snap["u"], axis=1), "pressure": snap["p"],
                   "shear_rate": snap["gammadot"], "viscosity": snap["mu"]}
+        x = render.section_points(scene, snap["x"])
         k = len(self.frame_paths[r.fields[0]])
         for f in r.fields:
-            img = self.renderer.frame(snap["x"], values[f], f, self.ranges[f], t, walls, title=cfg.scene_type)
+            img = self.renderer.frame(x, render.section_values(scene, values[f]), f, self.ranges[f], t, walls,
+                                      title=cfg.scene_type)
             path = self.run_dir / "frames" / f"{f}_{k:04d}.png"
             io.save_png(path, img)
             self.frame_paths[f].append(path)
         self.frame_t.append(float(t))
+        if views and self.surface:
+            self.draw_views(snap, t, self.run_dir / "frames", f"_{k:04d}")
+
+    def draw_views(self, snap, t, folder, suffix=""):
+        """The axisymmetric slump's top view and 3D view of the free surface (top_view, surface_3d)."""
+        r, h = self.mets.profile(snap["x"])
+        front = self.mets.front_radius(snap["x"])
+        top = render.top_view(r, h, front, self.scene.view[1], self.renderer.layout.plot_h, t, 2 * front)
+        io.save_png(folder / f"top_view{suffix}.png", top)
+        io.save_png(folder / f"surface_3d{suffix}.png", self.surface.frame(r, h, front, t))
 
     def checkpoint_if_due(self):
         """A checkpoint every ``run.checkpoint_interval`` simulated seconds."""
@@ -289,12 +312,16 @@ class _Run:
         summary = self.summary(snap, wall)
         if self.rows:
             self.mets.plots(self.rows, self.run_dir)
+        if self.surface and self.status != "interrupted":
+            self.draw_views(snap, sim.t, self.run_dir)  # the final state: top_view.png, surface_3d.png
         if renderer and r.gif:
             for f, paths in self.frame_paths.items():
                 if paths:
                     render.save_gif(self.run_dir / f"{f}.gif", paths)
         io.write_json(self.run_dir / "summary.json", summary)
         report.write(self.run_dir, summary, self.cfg.as_dict())
+        if self.surface:  # GGUI windows go in the reverse order of their start (else a segfault)
+            self.surface.close()
         if renderer:
             renderer.close()
         self._report(summary, wall)
@@ -305,6 +332,9 @@ class _Run:
         sim = self.sim
         self.log(f"done ({self.status}) in {wall:.1f} s: {sim.step_count} steps to t = {sim.t:.3f} s; "
                  f"results in {self.run_dir}")
+        if "SF_mm" in summary:
+            self.log(progress.slump_flow_line(summary))
+            return
         for k in ("final_spread_m", "analytic_spread_2d_m", "spread_relative_difference", "T500_s"):
             if k in summary:
                 v = summary[k]

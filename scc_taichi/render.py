@@ -350,8 +350,9 @@ class SurfaceView:
     """The revolved free surface in 3D: a mesh of z = h(r) over (r cos a, r sin a), true scale,
     coloured by height, on a grey board, seen from a fixed camera: GGUI's 3D scene (with the
     surface's normals, an ambient and a point light), headless (``show_window=False``), as the
-    frames; matplotlib's 3D axes (unlit) where GGUI cannot start (``notice`` says why). ``extent`` [m]: the board's half-width; ``top`` [m]: the tallest
-    surface the camera frames (the cone)."""
+    frames; matplotlib's 3D axes (unlit) where GGUI cannot start (``notice`` says why).
+    ``extent`` [m]: the board's half-width; ``top`` [m]: the tallest surface the camera frames (the
+    cone)."""
 
     N_R, N_A = 96, 128  # mesh nodes along r (axis to front) and around the axis
 

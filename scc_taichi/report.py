@@ -5,9 +5,10 @@ the run folder, by relative paths, so the folder can be moved or zipped. It show
 (with the watchdog's message when it failed), the mix and the numerics, the test's measures and
 the EN 206 classes (assigned to the axisymmetric slump only: a plane section's spread, T500 and PL
 are not the standard's), the analytic reference and the difference, the plots, the axisymmetric
-slump's top and 3D views, key frames (at ``run.frame_times`` and the final state), the GIFs, the wall time per stage and the files. Every
-number on it comes from summary.json or config.json: the element that shows it carries
-``data-src="summary:KEY"`` (or ``config:SECTION.KEY``), which tests/test_report.py checks.
+slump's top and 3D views, key frames (at ``run.frame_times`` and the final state), the GIFs, the
+wall time per stage and the files. Every number on it comes from summary.json or config.json: the
+element that shows it carries ``data-src="summary:KEY"`` (or ``config:SECTION.KEY``), which
+tests/test_report.py checks.
 """
 from __future__ import annotations
 

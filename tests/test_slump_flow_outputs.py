@@ -16,7 +16,7 @@ DX = 0.005
 
 
 def _cfg():
-    return make_config({"type": "slump"}, TABLE1, {"dx": DX})
+    return make_config({"type": "slump", "geometry": "axisymmetric"}, TABLE1, {"dx": DX})
 
 
 def _disc(R=0.3, H0=0.04, dx=DX):
@@ -56,9 +56,9 @@ def _rows(final, t500=None, hold=0.1):
 
 def test_roussel_coussot_diameter_of_the_table1_mix():
     from scc_taichi.metrics import slump_flow_analytic_diameter
-    from scc_taichi.scenes.slump_flow_metrics import frustum_volume
+    from scc_taichi.scenes.slump import cone_volume
 
-    V = frustum_volume(0.2, 0.1, 0.3)
+    V = cone_volume(SimpleNamespace(base_diameter=0.2, top_diameter=0.1, height=0.3))
     assert V == pytest.approx(5.498e-3, rel=1e-3)
     d = slump_flow_analytic_diameter(2380.0, 9.81, V, 56.3)
     assert d == pytest.approx(0.590, abs=0.002)
@@ -299,3 +299,41 @@ def test_the_closing_line_gives_sf_t500_and_the_classes():
     assert slump_flow_line(s) == "  SF = 603 mm (SF1), T500 = 1.23 s (VS1); analytic 590 mm (+2.3 %)"
     s.update(SF_mm=480.0, T500_s=None, slump_flow_class=None, viscosity_class=None)
     assert slump_flow_line(s).startswith("  SF = 480 mm (no SF class), T500 = - (500 mm not reached)")
+
+
+def test_a_run_draws_the_mirrored_section_and_the_views_at_the_frame_times(tmp_path):
+    """app's drawing phases on the axisymmetric slump (no solver: the built scene's particles): the
+    section frames hold each particle and its mirror image, the top and 3D views come at
+    run.frame_times only, with the frame's index."""
+    from scc_taichi import app, metrics, render, scenes
+    from scc_taichi.scenes.slump_flow_metrics import SlumpFlowMetrics
+
+    cfg = make_config({"type": "slump", "geometry": "axisymmetric"}, TABLE1, {"dx": 0.006},
+                      {"frame_times": [0.5], "resolution": [480, 270], "renderer": "matplotlib"})
+    job = app._Run.__new__(app._Run)
+    job.cfg, job.r, job.log, job.run_dir = cfg, cfg.run, [].append, tmp_path
+    job.scene = scenes.build(cfg)
+    x = job.scene.fluid
+    job.sim = SimpleNamespace(state=SimpleNamespace(n_fluid=len(x)), ring_r0=x[:, 0].copy(), mass=1.0, R=0.012, t=0.0)
+    job.mets = metrics.for_scene(cfg, job.scene, job.sim)
+    assert isinstance(job.mets, SlumpFlowMetrics)
+    job._set_up_frames()
+    job.frame_t, job.next_frame = [], 0
+    n = len(x)
+    snap = {"x": x, "u": np.zeros_like(x), "p": np.zeros(n), "gammadot": np.ones(n), "mu": np.ones(n),
+            "pid": np.arange(n)}
+    try:
+        for t in (0.0, 0.5, 0.6):
+            job.sim.t = t
+            job.next_frame = job.frame_ts.index(t)
+            job.frame(snap)
+    finally:
+        job.renderer.close()
+    assert job.renderer.n == 2 * n
+    frames = tmp_path / "frames"
+    assert sorted(p.name for p in frames.glob("*_000?.png") if p.name.startswith(("top", "surface"))) == \
+        ["surface_3d_0001.png", "top_view_0001.png"]
+    a = np.asarray(Image.open(frames / "velocity_0001.png").convert("RGB"))
+    ink = a[render.TOP_H:, :job.renderer.layout.plot_w].min(axis=2) < 200
+    w = ink.shape[1] // 2
+    assert ink[:, :w].sum() > 500 and (ink[:, :w] & ink[:, -w:][:, ::-1]).sum() > 0.9 * ink[:, :w].sum()

@@ -15,15 +15,9 @@ import numpy as np
 from .. import io
 from ..metrics import Metrics, column_top, contiguous_extent, kinetic_energy, line_plot, slump_flow_analytic_diameter
 from ..report import slump_flow_class, viscosity_class
-from .slump import SlumpMetrics
+from .slump import SlumpMetrics, cone_volume
 
 T500_DIAMETER = 0.5  # m: T500 is the time to a 500 mm diameter
-
-
-def frustum_volume(base_diameter: float, top_diameter: float, height: float) -> float:
-    """Volume [m^3] of the cone, a frustum: pi H (Rb^2 + Rb Rt + Rt^2) / 3 (5.50 L for the Abrams cone)."""
-    rb, rt = base_diameter / 2, top_diameter / 2
-    return math.pi * height * (rb * rb + rb * rt + rt * rt) / 3.0
 
 
 def time_to_reach(rows: list[dict], key: str, level: float) -> float | None:
@@ -83,8 +77,8 @@ class SlumpFlowMetrics(Metrics):
         return r, h
 
     def cone_volume(self) -> float:
-        s = self.cfg.scene
-        return frustum_volume(s.base_diameter, s.top_diameter, s.height)
+        """The concrete's volume [m^3]: the cone's (slump.cone_volume)."""
+        return cone_volume(self.cfg.scene)
 
     def analytic_diameter(self) -> float:
         """Roussel & Coussot (2005) final diameter [m] for the cone's volume (metrics.slump_flow_analytic_diameter)."""
