@@ -169,8 +169,8 @@ class _Run:
             if self.renderer.notice:
                 self.log(self.renderer.notice)
             (self.run_dir / "frames").mkdir(exist_ok=True)
-            if isinstance(self.mets, SlumpFlowMetrics):  # GGUI as the frames have it (a failed start is said once)
-                self.surface = render.SurfaceView(scene.view[1], scene.view[3], r.resolution, self.renderer.backend)
+            if isinstance(self.mets, SlumpFlowMetrics):
+                self.surface = render.SurfaceView(scene.view[1], scene.view[3], self.renderer)
         self.ranges = render.field_ranges(self.cfg, scene)
         self.frame_ts = _frame_times(r, r.t_end) if self.renderer else []
 
@@ -320,8 +320,6 @@ class _Run:
                     render.save_gif(self.run_dir / f"{f}.gif", paths)
         io.write_json(self.run_dir / "summary.json", summary)
         report.write(self.run_dir, summary, self.cfg.as_dict())
-        if self.surface:  # GGUI windows go in the reverse order of their start (else a segfault)
-            self.surface.close()
         if renderer:
             renderer.close()
         self._report(summary, wall)

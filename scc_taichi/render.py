@@ -310,7 +310,7 @@ def height_range_mm(h: np.ndarray) -> tuple:
 
 
 def revolved_height(rho: np.ndarray, r: np.ndarray, h: np.ndarray, front: float) -> np.ndarray:
-    """h [m] at the distances ``rho`` [m] from the axis: linear between the profile's bin centres r,
+    """h [m] at the distances ``rho`` [m] from the axis: linear between the profile's points (r, h),
     h[0] on the axis, falling to 0 at the front radius; NaN outside the disc."""
     rr = np.concatenate([[0.0], r, [max(front, r[-1])]]) if len(r) else np.array([0.0, front])
     hh = np.concatenate([[h[0]], h, [0.0]]) if len(h) else np.array([0.0, 0.0])
@@ -348,28 +348,20 @@ def top_view(r, h, front: float, extent: float, size: int, t: float, diameter: f
 
 class SurfaceView:
     """The revolved free surface in 3D: a mesh of z = h(r) over (r cos a, r sin a), true scale,
-    coloured by height, on a grey board, seen from a fixed camera: GGUI's 3D scene (with the
-    surface's normals, an ambient and a point light), headless (``show_window=False``), as the
-    frames; matplotlib's 3D axes (unlit) where GGUI cannot start (``notice`` says why).
-    ``extent`` [m]: the board's half-width; ``top`` [m]: the tallest surface the camera frames (the
-    cone)."""
+    coloured by height, on a grey board, seen from a fixed camera, at the frames' size: GGUI's 3D
+    scene (with the surface's normals, an ambient and a point light) in the frames' headless window
+    (``renderer``'s: Taichi 1.7.4 crashes tearing down a second GGUI window after both have drawn),
+    or matplotlib's 3D axes (unlit) where the frames fell back to matplotlib. ``extent`` [m]: the
+    board's half-width; ``top`` [m]: the tallest surface the camera frames (the cone)."""
 
     N_R, N_A = 96, 128  # mesh nodes along r (axis to front) and around the axis
 
-    def __init__(self, extent: float, top: float, resolution, choice: str = "auto"):
+    def __init__(self, extent: float, top: float, renderer: Renderer):
         self.extent, self.top = float(extent), float(top)
-        w, hgt = resolution
-        self.size = (max(64, int(w) - BAR_W), max(48, int(hgt) - TOP_H))
-        self.notice, self.backend, self._window = "", "matplotlib", None
-        if choice in ("auto", "ggui"):
-            try:
-                self._init_ggui()
-                self.backend = "ggui"
-            except Exception as e:  # no Vulkan: GGUI cannot start
-                msg = str(e).strip().splitlines()[-1] if str(e).strip() else e.__class__.__name__
-                if choice == "ggui":
-                    raise RuntimeError(f"run.renderer = 'ggui' but GGUI cannot start: {msg}") from None
-                self.notice = f"notice: GGUI unavailable ({msg}); the 3D view is drawn with matplotlib instead"
+        self.size = (renderer.layout.plot_w, renderer.layout.plot_h)
+        self.backend = renderer.backend
+        if self.backend == "ggui":
+            self._init_ggui(renderer)
 
     def mesh(self, r, h, front: float):
         """Vertices (N_R N_A, 3) [m], normals, colours (turbo of the height in mm over
@@ -391,33 +383,38 @@ class SurfaceView:
         tri = np.stack([v00, v10, v11, v00, v11, v01], -1).reshape(-1, 3)
         return verts, nrm, col, tri
 
+    FOV = 40.0  # degrees, vertical
+
     def _camera(self):
-        """Eye and target [m]: 35 degrees above the board, in front of it, 3 half-widths away."""
+        """Eye and target [m]: 35 degrees above the board, in front of it, as far as the board
+        (seen about 0.6 half-widths tall) needs to fit the window's height and width."""
         e, el = self.extent, math.radians(35.0)
         target = np.array([0.0, 0.0, 0.15 * self.top])
-        return target + 3.0 * e * np.array([0.0, -math.cos(el), math.sin(el)]), target
+        half = math.tan(math.radians(self.FOV / 2))  # visible half-height per unit distance
+        dist = 1.1 * e * max(0.6 / half, self.size[1] / (self.size[0] * half))
+        return target + dist * np.array([0.0, -math.cos(el), math.sin(el)]), target
 
     # ------------------------------------------------------------------ GGUI
-    def _init_ggui(self):
-        import os
-
+    def _init_ggui(self, renderer):
         import taichi as ti
 
-        self._imgui_existed = os.path.exists("imgui.ini")
-        self._window = ti.ui.Window("scc-taichi 3D", self.size, show_window=False)
-        self._canvas = self._window.get_canvas()
+        self._window, self._canvas = renderer._window, renderer._canvas
         self._scene = self._window.get_scene()  # ti.ui.Scene, from its window (taichi >= 1.6)
         self._camera_ti = ti.ui.Camera()
-        nv, nt = self.N_R * self.N_A, 2 * (self.N_R - 1) * self.N_A
+        nv, nt = self.N_R * self.N_A + 4, 2 * (self.N_R - 1) * self.N_A + 2  # the surface and the board
         self._v = ti.Vector.field(3, ti.f32, shape=nv)
         self._n = ti.Vector.field(3, ti.f32, shape=nv)
         self._c = ti.Vector.field(3, ti.f32, shape=nv)
         self._i = ti.field(ti.i32, shape=3 * nt)
-        self._board = ti.Vector.field(3, ti.f32, shape=4)
-        self._board_i = ti.field(ti.i32, shape=6)
-        e = self.extent
-        self._board.from_numpy(np.array([[-e, -e, -1e-4], [e, -e, -1e-4], [e, e, -1e-4], [-e, e, -1e-4]], np.float32))
-        self._board_i.from_numpy(np.array([0, 1, 2, 0, 2, 3], np.int32))
+
+    def _with_board(self, verts, nrm, col, tri):
+        """The surface's mesh and the board's square (just below z = 0) as one mesh: a second mesh
+        after the frames' lines is not drawn by GGUI in Taichi 1.7.4."""
+        e, nv = self.extent, len(verts)
+        board = np.array([[-e, -e, -1e-4], [e, -e, -1e-4], [e, e, -1e-4], [-e, e, -1e-4]])
+        up, grey, two = np.tile([0.0, 0.0, 1.0], (4, 1)), np.full((4, 3), 0.82), nv + np.array([[0, 1, 2], [0, 2, 3]])
+        return (np.concatenate([verts, board]), np.concatenate([nrm, up]), np.concatenate([col, grey]),
+                np.concatenate([tri, two]))
 
     def _draw_ggui(self, verts, nrm, col, tri):
         eye, target = self._camera()
@@ -425,7 +422,8 @@ class SurfaceView:
         cam.position(*eye)
         cam.lookat(*target)
         cam.up(0.0, 0.0, 1.0)
-        cam.fov(40)
+        cam.fov(self.FOV)
+        verts, nrm, col, tri = self._with_board(verts, nrm, col, tri)
         self._v.from_numpy(verts.astype(np.float32))
         self._n.from_numpy(nrm.astype(np.float32))
         self._c.from_numpy(col.astype(np.float32))
@@ -434,7 +432,6 @@ class SurfaceView:
         sc.set_camera(cam)
         sc.ambient_light((0.45, 0.45, 0.45))
         sc.point_light(pos=tuple(eye + np.array([self.extent, 0.0, 2.0 * self.extent])), color=(0.75, 0.75, 0.75))
-        sc.mesh(self._board, indices=self._board_i, color=(0.82, 0.82, 0.82), two_sided=True)
         sc.mesh(self._v, indices=self._i, normals=self._n, per_vertex_color=self._c, two_sided=True)
         self._canvas.set_background_color((1.0, 1.0, 1.0))
         self._canvas.scene(sc)
@@ -479,13 +476,3 @@ class SurfaceView:
         plot = self._draw_ggui(*parts) if self.backend == "ggui" else self._draw_mpl(*parts)
         lo, hi = height_range_mm(h)
         return compose(plot, "height", "mm", False, lo, hi, t, title)
-
-    def close(self):
-        """Destroy the GGUI window, and the imgui.ini that GGUI leaves in the working folder."""
-        import os
-
-        if self._window is not None:
-            self._window.destroy()
-            self._window = None
-            if not self._imgui_existed and os.path.exists("imgui.ini"):
-                os.remove("imgui.ini")

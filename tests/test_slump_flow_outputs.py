@@ -82,7 +82,8 @@ def test_diameter_profile_and_ring_energy_of_a_known_disc(tmp_path):
     ring = 2 * np.pi * TABLE1["density"] * DX**2 * x[:, 0]
     assert row["kinetic_energy"] == pytest.approx(0.5 * 5e-4 * ring.sum(), rel=1e-9)
     r, h = m.profile(x)
-    assert np.allclose(r, (np.arange(60) + 0.5) * DX) and np.allclose(h, tops)  # the splash does not count
+    # at r = k dx the higher of the two columns beside it (the splash does not count)
+    assert np.allclose(r, np.arange(60) * DX) and np.allclose(h, np.maximum(tops, np.r_[tops[0], tops[:-1]]))
     rows = _rows(0.6)
     s = m.summary(rows, {"x": x})
     assert s["SF_mm"] == pytest.approx(600.0) and s["final_diameter_m"] == pytest.approx(0.6)
@@ -199,11 +200,12 @@ def test_3d_view_is_the_disc_with_its_area(tmp_path, backend):
     from scc_taichi import io, render
 
     try:
-        view = render.SurfaceView(0.45, 0.35, (420, 300), backend)
+        rend = render.Renderer((-0.45, 0.45, -0.02, 0.35), (540, 300), 1, 0.005, backend)
     except RuntimeError as e:
         pytest.skip(str(e))
     areas = []
     try:
+        view = render.SurfaceView(0.45, 0.35, rend)
         for R in (0.15, 0.3):
             r, h = _pancake(R)
             path = tmp_path / f"surface_{R}.png"
@@ -211,7 +213,7 @@ def test_3d_view_is_the_disc_with_its_area(tmp_path, backend):
             assert path.stat().st_size > 1000
             areas.append(_coloured(Image.open(path).convert("RGB")))
     finally:
-        view.close()
+        rend.close()
     assert view.backend == backend
     assert areas[0] > 500
     assert 3.0 < areas[1] / areas[0] < 5.0, areas  # in perspective, about R^2
@@ -220,7 +222,8 @@ def test_3d_view_is_the_disc_with_its_area(tmp_path, backend):
 def test_the_mesh_is_the_surface_of_revolution():
     from scc_taichi import render
 
-    view = render.SurfaceView(0.45, 0.35, (300, 200), "matplotlib")
+    view = render.SurfaceView(0.45, 0.35, render.Renderer((-0.45, 0.45, 0.0, 0.35), (300, 200), 1, 0.005,
+                                                          "matplotlib"))
     r, h = _pancake(0.3)
     verts, nrm, col, tri = view.mesh(r, h, 0.3)
     rho = np.hypot(verts[:, 0], verts[:, 1])

@@ -68,12 +68,13 @@ class SlumpFlowMetrics(Metrics):
     ready_for_rest = SlumpMetrics.ready_for_rest  # the cone's lower edge has cleared the concrete
 
     def profile(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The free surface h(r) [m] of the body over the board: bins [k dx, (k+1) dx) from the axis to
-        the front radius, each the top of the particle stack standing on the floor there
-        (:func:`column_top`, method.md eq. (46)); r [m] the bins' centres."""
+        """The free surface h(r) [m] of the body over the board at r_k = k dx [m], k = 0 .. n - 1 (n dx the
+        front radius): the top of the particle stack standing on the floor over the band [r_k - dx,
+        r_k + dx) (:func:`column_top`); a band of 2 dx, as H1's (method.md eq. (46)), holds a whole
+        stack of the disordered pile, where one of dx can catch a stack's lower half."""
         n = max(1, int(round(self.front_radius(x) / self.dx)))
-        r = (np.arange(n) + 0.5) * self.dx
-        h = np.array([column_top(x, k * self.dx, (k + 1) * self.dx, self.dx) for k in range(n)])
+        r = np.arange(n) * self.dx
+        h = np.array([column_top(x, rk - self.dx, rk + self.dx, self.dx) for rk in r])
         return r, h
 
     def cone_volume(self) -> float:
