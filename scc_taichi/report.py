@@ -146,23 +146,25 @@ def key_frames(summary: dict, config: dict) -> list[int]:
 
 
 def _classes(summary: dict, config: dict) -> str:
+    """The EN 206 classes of the run's measures: the axisymmetric slump's SF and T500; none for a
+    plane section (its spread, T500 and PL are not the standard's)."""
     sc = config.get("scene", {})
     plane = summary.get("geometry", "plane") == "plane"
-    rows = []
+    rows = []  # (what, class, note)
     if sc.get("type") == "slump":
-        d, t5 = summary.get("final_spread_m" if plane else "final_diameter_m"), summary.get("T500_s")
-        rows.append(("slump flow (SF1 550-650, SF2 660-750, SF3 760-850 mm)",
-                     None if plane else slump_flow_class(d)))
-        rows.append(("viscosity, T500 (VS1 < 2 s, VS2 >= 2 s)", None if plane else viscosity_class(t5)))
+        d, t5 = summary.get("final_diameter_m"), summary.get("T500_s")
+        rows.append(("slump flow (SF1 550-650, SF2 660-750, SF3 760-850 mm)", None if plane else slump_flow_class(d),
+                     "SF rounded to 10 mm, as EN 12350-8 reports it"))
+        rows.append(("viscosity, T500 (VS1 < 2 s, VS2 >= 2 s)", None if plane else viscosity_class(t5),
+                     "T500 from the start of the lift" if t5 is not None else "500 mm not reached"))
     elif sc.get("type") == "lbox":
         rows.append(("passing ability, PL >= 0.80 (PA1 with 2 bars, PA2 with 3)",
-                     None if plane else passing_class(summary.get("passing_ratio_PL"), int(sc.get("bars", 0)))))
+                     None if plane else passing_class(summary.get("passing_ratio_PL"), int(sc.get("bars", 0))), ""))
     else:
         return '<p class="note">EN 206 classes: none for this scene.</p>'
     why = ("not assigned: a plane section's spread, T500 and PL are not the standard's (README, "
-           "\u201cA plane 2D section\u201d)" if plane else "the axisymmetric cone: SF rounded to 10 mm, as EN 12350-8 "
-           "reports it")
-    items = [(what, html.escape(c or "none"), why) for what, c in rows]
+           "\u201cA plane 2D section\u201d)")
+    items = [(what, html.escape(c or "none"), why if plane else note) for what, c, note in rows]
     return _table(("EN 206 class", "class", ""), items)
 
 
