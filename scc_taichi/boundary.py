@@ -18,8 +18,8 @@ not pair up exactly, so the PPE matrix is there slightly unsymmetric; the CG cop
 ``ISPH._check_cg``.) A circular bar (centre c, radius a) mirrors a particle at distance d < a
 outside its surface to the point d inside it on the same ray, with the same rules and n the
 radial direction, and the volume (a - d)/(a + d) of the fluid particle's (the reflection
-r -> 2a - r squeezes arcs by that factor, so the images fill the bar at the fluid's density). A periodic direction x in [x0, x1) is closed with ghosts:
-copies, shifted by the period, of the fluid and mirror particles within R of either end.
+r -> 2a - r squeezes arcs by that factor, so the images fill the bar at the fluid's density). A periodic direction (x or y) in [lo, hi) is closed with
+ghosts: copies, shifted by the period, of the fluid and mirror particles within R of either end.
 """
 
 from dataclasses import dataclass
@@ -89,7 +89,7 @@ class Circle:
 @ti.data_oriented
 class Boundary:
     def __init__(self, state, walls: list[Wall], radius: float, default_rule: str, density: float,
-                 gravity, periodic_x=None, circles=(), mirror_walls: bool = True):
+                 gravity, periodic=None, circles=(), mirror_walls: bool = True):
         self.st = state
         self.walls = list(walls)
         self.mirror_walls = bool(mirror_walls)  # False: the repulsive-wall foil (no images of straight walls)
@@ -97,8 +97,8 @@ class Boundary:
         self.R = float(radius)
         self.rho = float(density)
         self.g = ti.Vector(list(gravity))
-        self.periodic = periodic_x is not None
-        self.px0, self.px1 = (periodic_x if self.periodic else (0.0, 1.0))
+        self.periodic = periodic is not None
+        self.pax, self.px0, self.px1 = (periodic if self.periodic else (0, 0.0, 1.0))  # pax: compile-time
         self.wa = ti.Vector.field(2, float, shape=self.nw)
         self.wb = ti.Vector.field(2, float, shape=self.nw)
         self.wv = ti.Vector.field(2, float, shape=self.nw)
@@ -308,15 +308,17 @@ class Boundary:
         for j in range(n_src):
             x = self.st.x[j]
             shift = 0.0
-            if x[0] < self.px0 + self.R:
+            if x[self.pax] < self.px0 + self.R:
                 shift = L
-            elif x[0] >= self.px1 - self.R:
+            elif x[self.pax] >= self.px1 - self.R:
                 shift = -L
             if shift != 0.0:
                 k = ti.atomic_add(self.st.n_img[None], 1)
                 if k < self.st.image_capacity:
                     s = self.st.n_fluid + k
-                    self.st.x[s] = x + ti.Vector([shift, 0.0])
+                    d = ti.Vector([0.0, 0.0])
+                    d[self.pax] = shift
+                    self.st.x[s] = x + d
                     self.st.src[s] = self.st.src[j]
                     self.st.A[s] = self.st.A[j]
                     self.st.beta[s] = self.st.beta[j]
@@ -409,13 +411,14 @@ class Boundary:
     def wrap(self):
         """Bring fluid particles that left the periodic interval back in."""
         L = self.px1 - self.px0
+        a = ti.static(self.pax)
         for i in range(self.st.n_fluid):
-            if self.st.x[i][0] >= self.px1:
-                self.st.x[i][0] -= L
-                self.st.x_old[i][0] -= L
-            elif self.st.x[i][0] < self.px0:
-                self.st.x[i][0] += L
-                self.st.x_old[i][0] += L
+            if self.st.x[i][a] >= self.px1:
+                self.st.x[i][a] -= L
+                self.st.x_old[i][a] -= L
+            elif self.st.x[i][a] < self.px0:
+                self.st.x[i][a] += L
+                self.st.x_old[i][a] += L
 
     def walls_in_contact(self) -> list[bool]:
         """Which walls mirrored at least one fluid particle in the last build (within R of the fluid)."""

@@ -151,3 +151,44 @@ def test_axisymmetric_numerics_are_checked():
     for key, value in (("viscous", "explicit"), ("wall_model", "repulsive"), ("pressure_gradient", "symmetric")):
         with pytest.raises(ConfigError, match=f"numerics.{key}: got '{value}'; allowed with scene.geometry"):
             config.from_dict(dict(base, numerics={key: value}))
+
+
+def _buckingham_reiner(r, R, rho, G, mu_p, tau_y):
+    """Bingham flow in a pipe of radius R under a body force G [m/s^2] along it: tau = rho G r / 2,
+    plug radius r_p = 2 tau_y / (rho G); u = rho G (R^2 - r^2) / (4 mu_p) - tau_y (R - r) / mu_p
+    outside the plug, u(r_p) inside."""
+    rp = 2 * tau_y / (rho * G)
+    u = lambda s: rho * G * (R**2 - s**2) / (4 * mu_p) - tau_y * (R - s) / mu_p  # noqa: E731
+    return np.where(r < rp, u(rp), u(r))
+
+
+@pytest.mark.slow
+def test_bingham_pipe_against_buckingham_reiner():
+    """The Table-1 mix in a pipe of radius 25 mm, periodic along its axis, driven by a body force
+    that puts the plug edge at 0.4 R: after 1 s the axial velocity within 3 % (relative L2) of the
+    Buckingham-Reiner profile and the plug's edge (shear rate below 0.05 1/s) within 1.5 dx of
+    2 tau_y / (rho G) + 2 * 0.05 mu_p / (rho G); no particle across the axis or the pipe wall.
+    Measured: L2 1.2 %, the plug's edge 9.50 mm against 10.43 mm (0.9 dx)."""
+    R, dx = 0.025, 0.001
+    rho, mu_p, tau_y = TABLE1["density"], TABLE1["plastic_viscosity"], TABLE1["yield_stress"]
+    G = 2 * tau_y / (0.4 * R) / rho
+    fresh_taichi()
+    cfg = make_config({"type": "plates", "gap": 2 * R, "length": 0.02, "body_force": G, "geometry": "axisymmetric"},
+                      dict(TABLE1, mu0_ratio=1000.0), {"dx": dx, "wall_velocity": "no_slip"})
+    sim = ISPH(cfg, scenes.build(cfg))
+    while sim.t < 1.0:
+        sim.step()
+        r = sim.state.x.to_numpy()[: sim.state.n_fluid, 0]
+        assert r.min() > 0 and r.max() < R, "a particle crossed the axis or the pipe wall"
+    assert sim.wall_corrections == 0
+    snap = sim.snapshot()
+    r, u = snap["x"][:, 0], snap["u"][:, 1]
+    ue = _buckingham_reiner(r, R, rho, G, mu_p, tau_y)
+    l2 = math.sqrt(np.mean((u - ue) ** 2) / np.mean(ue**2))
+    assert l2 < 0.03, l2
+    assert np.abs(snap["u"][:, 0]).max() < 1e-3 * ue.max()
+    # the shear rate (rho G r / 2 - tau_y) / mu_p outside the plug: below 0.05 1/s up to
+    # r_p + 2 * 0.05 mu_p / (rho G)
+    plug = r[snap["gammadot"] < 0.05].max()
+    plug_exact = 2 * tau_y / (rho * G) + 2 * 0.05 * mu_p / (rho * G)
+    assert abs(plug - plug_exact) < 1.5 * dx, (plug, plug_exact)

@@ -19,7 +19,7 @@ class Scene:
     view: tuple                            # (xmin, xmax, ymin, ymax) rendered [m]
     velocity: np.ndarray | None = None     # (N, 2) initial velocity [m/s]
     pressure: np.ndarray | None = None     # (N,) initial pressure (warm start) [Pa]
-    periodic_x: tuple | None = None        # (x0, x1) periodic interval [m]
+    periodic: tuple | None = None          # (axis, lo, hi): periodic along x (0) or y (1) in [lo, hi) [m]
     gravity: tuple | None = None           # overrides the config's gravity (e.g. a driving force)
     circles: list = field(default_factory=list)  # list[Circle]: bars across the section
     axisymmetric: bool = False             # x = (r, z) in a meridional half-plane r >= 0 (method.md section 13)

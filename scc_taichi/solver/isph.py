@@ -89,7 +89,10 @@ class ISPH:
         n_f = len(scene.fluid)
         if n_f == 0:
             raise SolverError("the scene holds no fluid particle")
-        ghost_h = (scene.domain[3] - scene.domain[2]) if scene.periodic_x is not None else 0.0
+        # a periodic direction's ghosts: two end strips as wide as the domain across it
+        ghost_h = 0.0
+        if scene.periodic is not None:
+            ghost_h = (scene.domain[3] - scene.domain[2]) if scene.periodic[0] == 0 else (scene.domain[1] - scene.domain[0])
         cap = image_capacity(list(scene.walls) + list(scene.circles), self.R, self.dx, num.image_capacity_factor,
                              ghost_h)
         self.state = st = ParticleState(n_f, cap)
@@ -99,7 +102,7 @@ class ISPH:
         self.bounds = (xmin - m, xmax + m, ymin - m, ymax + m)
         self.nbrs = NeighbourSearch(st, self.table, self.bounds, width, self.n_min, num.dynamic_h, self.V)
         self.bnd = Boundary(st, scene.walls, self.R, num.wall_velocity, self.rho, self.g,
-                            scene.periodic_x, scene.circles, mirror_walls=num.wall_model == "mirror")
+                            scene.periodic, scene.circles, mirror_walls=num.wall_model == "mirror")
         # the scheme, fixed for the run (compile-time in the kernels)
         self.implicit = num.viscous == "implicit"
         self.incremental = num.projection == "incremental"
@@ -290,7 +293,7 @@ class ISPH:
             self.bnd.set_time(self.t + dt)
             self.wall_corrections += self.bnd.keep_out(self.t, self.t + dt,
                                                        self.cfg.numerics.wall_min_distance * self.dx)
-        if self.scene.periodic_x is not None:
+        if self.scene.periodic is not None:
             self.bnd.wrap()
 
     def advance(self, dt: float, bound: str):
