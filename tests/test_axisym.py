@@ -192,3 +192,32 @@ def test_bingham_pipe_against_buckingham_reiner():
     plug = r[snap["gammadot"] < 0.05].max()
     plug_exact = 2 * tau_y / (rho * G) + 2 * 0.05 * mu_p / (rho * G)
     assert abs(plug - plug_exact) < 1.5 * dx, (plug, plug_exact)
+
+
+@pytest.mark.slow
+def test_coarse_slump_flow_spreads_to_the_yield_stress_disc(tmp_path):
+    """configs/slump_flow.json at 6 mm to rest: the diameter SF within 8 % of Roussel & Coussot's
+    590 mm (eq. (56); measured +2.7 %, and -1.0 % at the default 2 mm), T500 between 1 and 3 s
+    (measured 1.47 s; 2.29 s at 2 mm), the classes those values give, no particle across the
+    axis, the spread only growing (a run that sprays or shrinks is not a slump)."""
+    import csv
+    import json
+
+    from conftest import ROOT
+    from scc_taichi import app
+    from scc_taichi.report import slump_flow_class, viscosity_class
+
+    cfg = config.load(ROOT / "configs" / "slump_flow.json",
+                      ["numerics.dx=0.006", "run.render=false", "run.progress_interval=0"])
+    res = app.run(cfg, str(tmp_path), log=lambda *a: None)
+    s = json.loads((res.run_dir / "summary.json").read_text())
+    assert s["status"] == "rest", s["message"]
+    assert abs(s["SF_mm"] / 590.0 - 1.0) < 0.08, s["SF_mm"]
+    assert abs(s["analytic_diameter_m"] - 0.590) < 0.002
+    assert 1.0 < s["T500_s"] < 3.0, s["T500_s"]
+    assert s["slump_flow_class"] == slump_flow_class(s["SF_mm"] / 1000.0)
+    assert s["viscosity_class"] == viscosity_class(s["T500_s"])
+    assert s["wall_corrections"] <= 3
+    rows = list(csv.DictReader(open(res.run_dir / "timeseries.csv")))
+    d = np.array([float(r["diameter"]) for r in rows])
+    assert np.all(np.diff(d) > -2 * 0.006), np.diff(d).min()  # no step back of more than a particle
