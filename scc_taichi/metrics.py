@@ -20,8 +20,8 @@ def slump_analytic_spread(rho: float, g: float, area: float, tau_y: float) -> fl
 def slump_flow_analytic_diameter(rho: float, g: float, volume: float, tau_y: float) -> float:
     """Final diameter 2R [m] of an axisymmetric yield-stress pancake at rest (Roussel & Coussot 2005,
     the slump-flow limit of a thin layer, h(r) = sqrt(2 tau_y (R - r) / (rho g)) revolved):
-    R = (225 rho g V^2 / (128 pi^2 tau_y))^(1/5) for the volume V [m^3]; 0.590 m for the Table 1 mix
-    in the Abrams cone (V = 5.50 L)."""
+    R = (225 rho g V^2 / (128 pi^2 tau_y))^(1/5) for the volume V [m^3] (method.md eq. (56)); 0.590 m
+    for the Table 1 mix in the Abrams cone (V = 5.50 L)."""
     if tau_y <= 0:
         return float("inf")
     return 2.0 * (225.0 * rho * g * volume**2 / (128.0 * math.pi**2 * tau_y)) ** 0.2

@@ -4,7 +4,8 @@ Roussel & Coussot (2005) beside them.
 
 In an axisymmetric scene a particle's x[:, 0] is its radius r >= 0 [m] and x[:, 1] its height z
 [m]; each particle stands for a ring of mass 2 pi rho dx^2 r0 [kg] (r0 its initial radius,
-``sim.ring_r0`` by particle id), which weighs the kinetic energy.
+``sim.ring_r0`` by particle id; method.md eq. (50)), which weighs the kinetic energy. The measures
+are method.md section 13's "Slump flow", the reference its eq. (56).
 """
 from __future__ import annotations
 
@@ -55,7 +56,7 @@ class SlumpFlowMetrics(Metrics):
         return self.front_radius(x)
 
     def ring_masses(self, pid: np.ndarray) -> np.ndarray:
-        """Mass [kg] of each particle's ring, 2 pi rho dx^2 r0."""
+        """Mass [kg] of each particle's ring, 2 pi rho dx^2 r0 (method.md eq. (50))."""
         return 2.0 * math.pi * self.cfg.material.density * self.dx**2 * np.asarray(self.sim.ring_r0)[pid]
 
     def sample(self, snap, info):
@@ -82,7 +83,7 @@ class SlumpFlowMetrics(Metrics):
         return cone_volume(self.cfg.scene)
 
     def analytic_diameter(self) -> float:
-        """Roussel & Coussot (2005) final diameter [m] for the cone's volume (metrics.slump_flow_analytic_diameter)."""
+        """Roussel & Coussot (2005) final diameter [m] for the cone's volume (method.md eq. (56))."""
         m = self.cfg.material
         return slump_flow_analytic_diameter(m.density, abs(self.cfg.gravity[1]), self.cone_volume(), m.yield_stress)
 
