@@ -25,8 +25,19 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="store_true", help="validate, print the resolved run and exit")
     ap.add_argument("--resume", metavar="RUN_DIR", default=None,
                     help="go on from the checkpoint of a stopped or interrupted run (its config.json is used; "
-                         "only run.t_end may be --set)")
+                         "only run.t_end may be --set), or finish a sweep folder's points that have no final row")
+    ap.add_argument("--sweep", metavar="FILE", default=None,
+                    help="run a sweep file's grid of runs on Dask (docs/sweeps.md); results.csv and maps in its folder")
+    ap.add_argument("--fit", metavar="FILE", default=None,
+                    help="fit tau_y and mu_p to measured values over a sweep's results (docs/sweeps.md)")
+    ap.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                    help="with --sweep/--fit: the Dask scheduler to use, e.g. tcp://10.0.0.5:8786 (default: a "
+                         "LocalCluster)")
+    ap.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="with --sweep/--fit: LocalCluster worker processes (default one per core)")
     args = ap.parse_args(argv)
+    if args.sweep or args.fit or (args.resume and (Path(args.resume) / "sweep.json").exists()):
+        return _grid_command(args)
 
     from scc_taichi import config, resources
 
@@ -74,6 +85,33 @@ def main(argv=None) -> int:
 
     result = app.run(cfg, args.out, resume_dir=args.resume)
     return app.exit_code(result)
+
+
+def _grid_command(args) -> int:
+    """--sweep FILE, --resume SWEEP_DIR and --fit FILE: 0 done, 130 stopped by SIGINT, 2 refused."""
+    from scc_taichi import config
+
+    try:
+        if args.config or args.set or args.check:
+            raise config.ConfigError("--sweep/--fit: the sweep file names the config and its settings; "
+                                     "leave out --config, --set and --check")
+        if args.workers is not None and (args.workers < 1 or args.scheduler):
+            raise config.ConfigError("--workers: a number >= 1, for a LocalCluster (not with --scheduler)")
+        if args.fit:
+            from scc_taichi import fit
+
+            if args.sweep or args.resume:
+                raise config.ConfigError("--fit: the measured file names its sweep; leave out --sweep and --resume")
+            return fit.command(args.fit, args.out, args.scheduler, args.workers)
+        from scc_taichi import sweep
+
+        if args.sweep and args.resume:
+            raise config.ConfigError("--resume: the sweep folder's own sweep.json is used; leave out --sweep")
+        sw = sweep.from_folder(args.resume) if args.resume else sweep.load(args.sweep)
+        _, _, complete = sweep.run(sw, args.out, args.scheduler, args.workers, args.resume)
+    except config.ConfigError as e:
+        return _error(str(e))
+    return 0 if complete else 130
 
 
 if __name__ == "__main__":
