@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 import os
 import subprocess
 import sys
@@ -170,7 +169,6 @@ def _die_with_parent():
         pass
 
 
-
 def _latest_summary(point_dir: Path) -> tuple[Path | None, dict | None]:
     """The newest run folder under a point's folder that has a summary.json, and the summary."""
     found = sorted(point_dir.glob("*/summary.json"))
@@ -260,10 +258,12 @@ class Cluster:
         if address:
             self.client = Client(address, timeout="30s")
         else:
-            # a dead worker fails its task at once; run_points retries the point itself, once
-            dask.config.set({"distributed.scheduler.allowed-failures": 0})
+            # a dead worker fails its task at once (run_points retries the point itself, once), and a
+            # worker holds only the task it runs, so that no queued point dies with it
+            dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                             "distributed.scheduler.worker-saturation": 1.0})
             self.local = LocalCluster(n_workers=workers or machine_cores(), threads_per_worker=1, processes=True,
-                                      dashboard_address=None, silence_logs=logging.ERROR)
+                                      dashboard_address=":0", silence_logs=logging.ERROR)
             self.client = Client(self.local)
 
     def slots(self) -> int:
@@ -401,8 +401,9 @@ def read_results(path: str | Path) -> list[dict]:
         return [{k: cell(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-# measure: (label, class boundaries as (value, label) for the map)
-SF_BOUNDS = [(report.SF_CLASSES[0][1] - 5, "SF1")] + [
+# measure: (label, class boundaries as (value, 'below|above') for the map: SF rounded to 10 mm as
+# report.slump_flow_class rounds it, so the SF1|SF2 boundary is at 655 mm)
+SF_BOUNDS = [(report.SF_CLASSES[0][1] - 5, f"|{report.SF_CLASSES[0][0]}")] + [
     ((a[2] + b[1]) / 2, f"{a[0]}|{b[0]}") for a, b in zip(report.SF_CLASSES, report.SF_CLASSES[1:])] + [
     (report.SF_CLASSES[-1][2] + 5, f"{report.SF_CLASSES[-1][0]}|")]
 MAPS = {
@@ -499,9 +500,11 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
 # ----------------------------------------------------------------------------------------------
 
 def run(sweep: Sweep, out_root: str | None = None, scheduler: str | None = None, workers: int | None = None,
-        resume_dir: str | Path | None = None, log=print, runner=run_point, progress_interval: float = 10.0):
+        resume_dir: str | Path | None = None, log=print, runner=run_point, progress_interval: float = 10.0,
+        threads: int | None = None):
     """Run (or, with ``resume_dir``, finish) a sweep; its folder, rows and whether it ran to the end.
-    results.csv is rewritten as each point ends, the maps at the end (also after SIGINT)."""
+    results.csv is rewritten as each point ends, the maps at the end (also after SIGINT). ``threads``:
+    each point's Taichi threads (default :meth:`Cluster.threads_per_point`; benchmarks.sweep sets 1)."""
     if resume_dir is not None:
         folder = Path(resume_dir)
     else:
@@ -528,7 +531,7 @@ def run(sweep: Sweep, out_root: str | None = None, scheduler: str | None = None,
     complete = True
     if todo:
         with Cluster(scheduler, workers) as cluster:
-            threads = cluster.threads_per_point()
+            threads = threads or cluster.threads_per_point()
             for p in todo:
                 p["threads"] = threads
             log(f"sweep: {cluster.slots()} points at a time, {threads} Taichi thread(s) each"
