@@ -154,9 +154,12 @@ def _rows(d):
 
 
 @pytest.mark.slow
-def test_sigint_checkpoints_and_resume_ends_like_an_uninterrupted_run(tmp_path):
-    common = ["--config", "configs/slump_coarse.json", "--set", "run.t_end=1.5", "--set", "run.progress_interval=0",
-              "--set", "run.frame_interval=0.5", "--set", "run.checkpoint_interval=0.25"]
+@pytest.mark.parametrize("case", [("configs/slump_coarse.json", "final_spread_m", "spread"),
+                                  ("configs/slump_flow.json", "SF_mm", "diameter")], ids=["plane", "axisymmetric"])
+def test_sigint_checkpoints_and_resume_ends_like_an_uninterrupted_run(tmp_path, case):
+    cfg, measure, column = case
+    common = ["--config", cfg, "--set", "run.t_end=1.5", "--set", "run.progress_interval=0",
+              "--set", "run.frame_interval=0.5", "--set", "run.checkpoint_interval=0.25", "--set", "numerics.dx=0.006"]
     ref = _main(common + ["--out", str(tmp_path / "ref")])
     assert ref.returncode == 0, ref.stderr[-2000:]
     (rd,) = list((tmp_path / "ref").iterdir())
@@ -183,9 +186,9 @@ def test_sigint_checkpoints_and_resume_ends_like_an_uninterrupted_run(tmp_path):
     a, b = json.loads((rd / "summary.json").read_text()), json.loads((cd / "summary.json").read_text())
     assert b["status"] == "t_end" and b["steps"] == a["steps"]
     # the same physics to the bit (runs are reproducible and the checkpoint holds the whole state)
-    assert b["final_spread_m"] == a["final_spread_m"] and b["time_s"] == a["time_s"]
+    assert b[measure] == a[measure] and b["time_s"] == a["time_s"]
     ra, rb = _rows(rd), _rows(cd)
-    assert len(ra) == len(rb) and ra[-1]["spread"] == rb[-1]["spread"]
+    assert len(ra) == len(rb) and ra[-1][column] == rb[-1][column]
     assert len(list((cd / "frames").glob("velocity_*.png"))) == len(list((rd / "frames").glob("velocity_*.png")))
 
 
