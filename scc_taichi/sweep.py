@@ -38,7 +38,8 @@ MEASURES = ("SF_mm", "T500_s", "slump_flow_class", "viscosity_class", "final_spr
             "T200_s", "T400_s", "analytic_diameter_m", "diameter_relative_difference", "analytic_spread_2d_m",
             "spread_relative_difference", "steps", "wall_time_s")
 # settings of a sweep's runs that change how they run, not what they compute
-EXECUTION = ("run.render=false", "run.gif=false", "run.progress_interval=0", "run.checkpoint_interval=0")
+EXECUTION = (
+    "run.render=false", "run.gif=false", "run.vtk_interval=0", "run.progress_interval=0", "run.checkpoint_interval=0")
 
 
 @dataclass(frozen=True)
