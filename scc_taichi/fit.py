@@ -124,7 +124,7 @@ class Surrogate:
 
     def __init__(self, rows: list[dict], params: tuple, keys):
         self.params = params
-        ok = [r for r in rows if r.get("status") in ("rest", "t_end")
+        ok = [r for r in rows if r.get("status") in sweep.FINISHED
               and all(isinstance(r.get(p), float | int) for p in params)]
         if not ok:
             raise ConfigError("--fit: the sweep has no finished point")
@@ -252,19 +252,19 @@ def _warnings(surr, measured, res, u_best, U, inside) -> list[str]:
 
 
 def misfit_map(res: Fit, surr: Surrogate, measured: Measured, path: Path) -> Path:
-    """misfit.png: chi2 - chi2_min over the two parameters (log colour scale), the confidence region's
+    """misfit.png: log10(chi2 - chi2_min) over the two parameters, the confidence region's
     contour, the line along which each measure equals its measured value, the sweep's points and
     the best mix."""
-    from matplotlib.colors import LogNorm
+    from matplotlib.ticker import FixedLocator, NullLocator
 
     from .metrics import figure, save_figure
 
     fig, ax = figure((7, 5.2))
     X, Y = res.theta_grid[..., 0], res.theta_grid[..., 1]
-    d = np.maximum(res.chi2_grid - res.chi2_min, 1e-3)
-    cf = ax.contourf(X, Y, d, levels=np.logspace(-3, max(0.5, math.log10(d.max())), 20), norm=LogNorm(), cmap="magma_r")
-    fig.colorbar(cf, ax=ax, label="chi2 - chi2_min")
-    ax.contour(X, Y, d, levels=[res.bound], colors="c", linewidths=2)
+    d = np.log10(np.maximum(res.chi2_grid - res.chi2_min, 1e-3))
+    cf = ax.contourf(X, Y, d, levels=np.linspace(-3, max(0.5, d.max()), 20), cmap="magma_r")
+    fig.colorbar(cf, ax=ax, label="log10(chi2 - chi2_min)")
+    ax.contour(X, Y, d, levels=[math.log10(res.bound)], colors="c", linewidths=2)
     ax.plot([], [], "c-", lw=2, label=f"{LEVEL:.1%} region (chi2 - chi2_min = {res.bound:.2f})")
     for (k, (v, s)), col in zip(measured.values.items(), ("w", "lime", "orange", "y", "pink")):
         f = surr(k, res.theta_grid.reshape(-1, 2)).reshape(X.shape)
@@ -275,8 +275,12 @@ def misfit_map(res: Fit, surr: Surrogate, measured: Measured, path: Path) -> Pat
     ax.plot(nodes[:, 0], nodes[:, 1], "k.", ms=5, label="sweep points")
     ax.plot(*res.best, "*", color="gold", mec="k", ms=16,
             label=f"best: {_short(surr.params[0])} {res.best[0]:.1f}, {_short(surr.params[1])} {res.best[1]:.1f}")
-    ax.set_xscale("log" if surr.log[0] else "linear")
-    ax.set_yscale("log" if surr.log[1] else "linear")
+    for j, (axis, set_scale) in enumerate(((ax.xaxis, ax.set_xscale), (ax.yaxis, ax.set_yscale))):
+        if surr.log[j]:  # the fit's coordinates, ticked at the sweep's values
+            set_scale("log")
+            axis.set_major_locator(FixedLocator(sorted(set(nodes[:, j]))))
+            axis.set_major_formatter(lambda v, _: f"{v:.3g}")
+            axis.set_minor_locator(NullLocator())
     ax.set_xlim(surr.lo[0], surr.hi[0])
     ax.set_ylim(surr.lo[1], surr.hi[1])
     ax.set_xlabel(sweep._label(surr.params[0]))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import subprocess
 import sys
@@ -33,6 +34,7 @@ from .config import ConfigError
 SWEEP_KEYS = ("base", "set", "axes", "output_dir", "name")
 SPACINGS = ("linear", "log")
 DONE = ("rest", "t_end", "failed", "refused")  # a row with one of these is final; others are run again
+FINISHED = ("rest", "t_end")  # a row whose measures are the run's result
 # the measures a row takes from a run's summary.json, where the scene has them
 MEASURES = ("SF_mm", "T500_s", "slump_flow_class", "viscosity_class", "final_spread_m", "passing_ratio_PL",
             "T200_s", "T400_s", "analytic_diameter_m", "diameter_relative_difference", "analytic_spread_2d_m",
@@ -353,7 +355,7 @@ def run_points(points: list[dict], cluster: Cluster, record, log=print, runner=r
                 row["attempts"] = attempt
                 record(row)
                 prog.done += 1
-                prog.failed += row["status"] not in ("rest", "t_end")
+                prog.failed += row["status"] not in FINISHED
                 log(f"  {p['id']} {_values_text(p['values'])}: {row['status']}"
                     + (f" ({row['message']})" if row.get("message") else ""))
                 log(prog.line())
@@ -431,18 +433,39 @@ def _is_log(values) -> bool:
                 and not np.allclose(np.diff(v), v[1] - v[0], rtol=1e-6))
 
 
+def _axis_scale(axis, set_scale, values):
+    """A log axis where the values are log-spaced, ticked at the values in plain numbers."""
+    if _is_log(values):
+        from matplotlib.ticker import FixedLocator, NullLocator
+
+        set_scale("log")
+        axis.set_major_locator(FixedLocator(list(values)))
+        axis.set_major_formatter(lambda v, _: f"{v:.3g}")
+        axis.set_minor_locator(NullLocator())
+
+
 def grid(sweep: Sweep, rows: list[dict], key: str):
     """The measure ``key`` over the two leading axes as an array [len(axis 0), len(axis 1)] (NaN where
-    a point failed or has no value), at the first value of any further axis."""
+    a point did not finish, status rest or t_end, or has no value), at the first value of any further
+    axis."""
     (k0, v0), (k1, v1) = sweep.axes[:2]
-    rest = {k: v[0] for k, v in sweep.axes[2:]}
     z = np.full((len(v0), len(v1)), np.nan)
     for r in rows:
-        if any(r.get(k) != v for k, v in rest.items()) or not isinstance(r.get(key), (int, float)):
+        if (any(_index(v, r.get(k)) != 0 for k, v in sweep.axes[2:]) or not isinstance(r.get(key), (int, float))
+                or r.get("status") not in FINISHED):
             continue
-        if r.get(k0) in v0 and r.get(k1) in v1:
-            z[v0.index(r[k0]), v1.index(r[k1])] = r[key]
+        i, j = _index(v0, r.get(k0)), _index(v1, r.get(k1))
+        if i is not None and j is not None:
+            z[i, j] = r[key]
     return z
+
+
+def _index(values, v) -> int | None:
+    """The index of ``v`` among an axis's values (numbers to results.csv's 7 digits), or None."""
+    for i, a in enumerate(values):
+        if a == v or (isinstance(a, (int, float)) and isinstance(v, (int, float)) and math.isclose(a, v, rel_tol=1e-6)):
+            return i
+    return None
 
 
 def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
@@ -455,19 +478,20 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
     out = []
     numeric = all(all(isinstance(v, (int, float)) for v in vals) for _, vals in sweep.axes[:2])
     for key, (label, bounds) in MAPS.items():
-        if not any(isinstance(r.get(key), (int, float)) for r in rows) or not numeric:
+        if not any(isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED for r in rows) or not numeric:
             continue
         fig, ax = figure((7, 5))
         if len(sweep.axes) == 1 or min(len(v) for _, v in sweep.axes[:2]) < 2:
             k0, v0 = sweep.axes[0]
-            pts = sorted((r[k0], r[key]) for r in rows if isinstance(r.get(key), (int, float)))
+            pts = sorted((r[k0], r[key]) for r in rows
+                         if isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED)
             ax.plot(*zip(*pts), "o-")
             for b, name in bounds:
                 ax.axhline(b, color="k", ls="--", lw=1)
                 ax.annotate(name, (pts[0][0], b), fontsize=8)
             ax.set_xlabel(_label(k0))
             ax.set_ylabel(label)
-            ax.set_xscale("log" if _is_log(v0) else "linear")
+            _axis_scale(ax.xaxis, ax.set_xscale, v0)
         else:
             (k0, v0), (k1, v1) = sweep.axes[:2]
             z = grid(sweep, rows, key)
@@ -488,8 +512,8 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
                 ax.legend(loc="upper right", fontsize=8)
             ax.set_xlabel(_label(k0))
             ax.set_ylabel(_label(k1))
-            ax.set_xscale("log" if _is_log(v0) else "linear")
-            ax.set_yscale("log" if _is_log(v1) else "linear")
+            _axis_scale(ax.xaxis, ax.set_xscale, v0)
+            _axis_scale(ax.yaxis, ax.set_yscale, v1)
             extra = ", ".join(f"{k} = {v[0]:g}" for k, v in sweep.axes[2:])
             ax.set_title(label + (f" ({extra})" if extra else ""))
         out.append(save_figure(fig, folder / f"{key}.png"))
@@ -542,7 +566,7 @@ def run(sweep: Sweep, out_root: str | None = None, scheduler: str | None = None,
     io.write_csv(folder / "results.csv", all_rows, columns(sweep, all_rows))
     if len(sweep.axes):
         write_maps(sweep, all_rows, folder / "maps")
-    failed = sum(r["status"] not in ("rest", "t_end", "not run") for r in all_rows)
+    failed = sum(r["status"] not in (*FINISHED, "not run") for r in all_rows)
     if complete:
         log(f"sweep done: {len(points)} points, {failed} failed; {folder / 'results.csv'}, maps in {folder / 'maps'}")
     else:

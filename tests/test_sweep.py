@@ -118,6 +118,21 @@ def test_results_and_maps(tmp_path):
     assert z.shape == (3, 2) and z[0, 0] == 710.0 and z[2, 1] != z[2, 1]  # NaN where it failed
 
 
+def test_grid_of_a_log_axis_read_back(tmp_path):
+    """results.csv keeps 7 digits: a log-spaced axis's values read back still find their nodes; a
+    failed point's measure (its state when it stopped) is not mapped."""
+    from scc_taichi import io
+
+    sw = sweep.load(_write_sweep(tmp_path, [{"key": "material.yield_stress", "values": [40.0, 80.0]},
+                                            {"key": "material.plastic_viscosity", "start": 20, "stop": 100,
+                                             "num": 3, "spacing": "log"}]))
+    rows = [{"point": p["id"], **p["values"], "status": "rest", "SF_mm": 600.0 + k} for k, p in enumerate(sw.points())]
+    rows[4]["status"] = "failed"
+    io.write_csv(tmp_path / "results.csv", rows, sweep.columns(sw, rows))
+    z = sweep.grid(sw, sweep.read_results(tmp_path / "results.csv"), "SF_mm")
+    assert z[0].tolist() == [600.0, 601.0, 602.0] and z[1, 0] == 603.0 and z[1, 1] != z[1, 1]
+
+
 def test_sf_class_bounds():
     """The SF map's boundaries sit between the EN 206 classes as report.slump_flow_class rounds."""
     from scc_taichi.report import slump_flow_class
