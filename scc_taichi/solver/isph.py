@@ -215,8 +215,7 @@ class ISPH:
         if self.implicit:
             self._visc_kind = PRECONDITIONERS[self.policy.for_viscous(self.step_count)]
         omega = self.cfg.numerics.ssor_omega if self._visc_kind >= SSOR else 1.0
-        self._predict(dt, float(self.g[0]), float(self.g[1]), self._image_shift(dt), *self.repulsion, omega,
-                      0.0 if self.axi else 1.0)
+        self._predict(dt, float(self.g[0]), float(self.g[1]), self._image_shift(dt), *self.repulsion, omega)
         if self.implicit:
             self._visc_kind = self.cg_u.deflate(self._visc_kind)
 
@@ -330,13 +329,12 @@ class ISPH:
 
     # ================================================================== kernels: stages 1-2
     @ti.kernel
-    def _predict(self, dt: float, gx: float, gy: float, shift: float, D: float, r0: float, omega: float,
-                 d0: float):
+    def _predict(self, dt: float, gx: float, gy: float, shift: float, D: float, r0: float, omega: float):
         """Stages 1-2 in one launch, each part a top-level loop. Implicit: mu_eff from u^n (eq.
         (5), lagged: from u* it would see the whole increment dt g as shear against a no-slip
         wall). Incremental: grad p^n / rho (eq. (26)). Then u*, the repulsive walls' force (the
         foil), the images' velocity; explicit (the paper): mu_eff and tau from u*. Implicit: the
-        viscous system (eq. (27); axisymmetric (53)) and its compaction (d0: its diagonal's constant)."""
+        viscous system (eq. (27); axisymmetric (53), whose diagonal is all in the rows' e_i) and its compaction."""
         if ti.static(self.implicit):
             self.bnd.images_velocity_f(0.0)
             self._viscosity_f()
@@ -352,7 +350,7 @@ class ISPH:
         self.bnd.images_copy_scalars_f()
         if ti.static(self.implicit):
             self._assemble_viscous_f(dt, shift)
-            self.cg_u.op.compact_f(d0, True, omega)
+            self.cg_u.op.compact_f(ti.static(0.0 if self.axi else 1.0), True, omega)
 
     @ti.func
     def _body_force_f(self, dt, gx, gy):
