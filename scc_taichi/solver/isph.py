@@ -269,6 +269,14 @@ class ISPH:
         if kind is None:
             kind = self.cg_p.prepare(0.0, False, self.policy.for_ppe(closed=nfs == 0), num.ssor_omega)
         it, res = self.cg_p.iterate(kind, num.ppe_tol, num.ppe_max_iter)
+        if self.cg_p.coarse > 0 and self.policy.stalled(res, num.ppe_tol):
+            # the deflated CG can break down (the 6 mm slump flow of 95 Pa / 34 Pa s squeezing
+            # through the cone's gap went to NaN at its 11th step): the same rows with SSOR, from p^n
+            self.policy.ppe_fell_back()
+            self._ppe_guess()
+            it2, res = self.cg_p.iterate(self.cg_p.prepare(0.0, False, "ssor", num.ssor_omega), num.ppe_tol,
+                                         num.ppe_max_iter)
+            it += it2
         self.policy.ppe_solved(it, self.cg_p.coarse > 0)
         self._check_cg("pressure", it, res, num.ppe_tol, num.ppe_max_iter)
         return it, res
@@ -594,6 +602,12 @@ class ISPH:
         return f, sh
 
     @ti.kernel
+    def _ppe_guess(self):
+        """The PPE's initial guess again, p^n (a deflated solve that broke down is redone from it)."""
+        for i in range(self.state.n_fluid):
+            self.cg_p.x[i] = ti.Vector([self.state.p[i]])
+
+    @ti.kernel
     def _project_mean(self):
         """Closed domain (no Dirichlet row): remove the mean of b so that A x = b is consistent."""
         s = 0.0
@@ -812,6 +826,7 @@ class ISPH:
                 "cg_iterations_per_step": {k: v / n for k, v in self.cg_iterations.items()},
                 "wall_corrections": self.wall_corrections, "max_neighbours": self.max_neighbours,
                 "viscous_deflation_fallbacks": self.policy.fallbacks,
+                "ppe_deflation_fallbacks": self.policy.ppe_fallbacks,
                 "steps_by_dt_bound": {k: v for k, v in self.dt_bounds.items() if v}}
 
     def counters(self) -> dict:
