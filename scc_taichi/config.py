@@ -344,6 +344,18 @@ def read_json(path: str | Path, what: str = "--config") -> Any:
         raise ConfigError(f"{what}: {path} is nested too deeply") from None
 
 
+def read_object(path: str | Path, what: str, keys, prefix: str) -> dict:
+    """A JSON file whose top level is an object with only ``keys`` (one-line ConfigError otherwise;
+    an unknown key is named as ``prefix.key``)."""
+    raw = read_json(path, what)
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{what}: the top level must be a JSON object")
+    for k in raw:
+        if k not in keys:
+            raise ConfigError(f"{prefix}.{k}: unknown key; allowed: {', '.join(keys)}")
+    return raw
+
+
 def load(path: str | Path, overrides: list[str] | None = None) -> Config:
     raw = read_json(path)
     for o in overrides or []:

@@ -65,12 +65,7 @@ def _unit(key: str) -> str:
 def load(path: str | Path) -> Measured:
     """Read and check a measured file; paths in it are relative to it."""
     path = Path(path)
-    raw = config.read_json(path, "--fit")
-    if not isinstance(raw, dict):
-        raise ConfigError("--fit: the top level must be a JSON object")
-    for k in raw:
-        if k not in FILE_KEYS:
-            raise ConfigError(f"fit.{k}: unknown key; allowed: {', '.join(FILE_KEYS)}")
+    raw = config.read_object(path, "--fit", FILE_KEYS, "fit")
     rel = lambda p: p if Path(p).is_absolute() else path.parent / p  # noqa: E731
     src = raw.get("sweep")
     src = [src] if isinstance(src, str) else src

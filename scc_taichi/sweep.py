@@ -111,12 +111,7 @@ def _check_key(where: str, key, base: dict):
 def load(path: str | Path) -> Sweep:
     """Read and check a sweep file (one-line ConfigError on anything wrong)."""
     path = Path(path)
-    raw = config.read_json(path, "--sweep")
-    if not isinstance(raw, dict):
-        raise ConfigError("--sweep: the top level must be a JSON object")
-    for k in raw:
-        if k not in SWEEP_KEYS:
-            raise ConfigError(f"sweep.{k}: unknown key; allowed: {', '.join(SWEEP_KEYS)}")
+    raw = config.read_object(path, "--sweep", SWEEP_KEYS, "sweep")
     if not isinstance(raw.get("base"), str):
         raise ConfigError("sweep.base: missing; allowed: the path of a config (relative to the sweep file)")
     base_path = (path.parent / raw["base"]) if not Path(raw["base"]).is_absolute() else Path(raw["base"])
