@@ -20,6 +20,7 @@ import itertools
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -330,8 +331,14 @@ def run_points(points: list[dict], cluster: Cluster, record, log=print, runner=r
         futures[client.submit(runner, p, key=f"scc-point-{p['id']}-{tag}-1", pure=False)] = (p, 1)
     last = time.perf_counter()
     log(prog.line())
+    # SIGINT sets a flag the loop reads (a KeyboardInterrupt raised inside the Dask client's calls
+    # could be swallowed there: a sweep once ran on to its end after Ctrl-C)
+    stop = []
+    old_handler = signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     try:
         while futures:
+            if stop:
+                raise KeyboardInterrupt
             time.sleep(0.2)
             for f in [f for f in futures if f.done()]:
                 p, attempt = futures.pop(f)
@@ -361,6 +368,8 @@ def run_points(points: list[dict], cluster: Cluster, record, log=print, runner=r
     except KeyboardInterrupt:
         client.cancel(list(futures))
         return False
+    finally:
+        signal.signal(signal.SIGINT, old_handler)
     return True
 
 

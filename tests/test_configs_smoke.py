@@ -8,7 +8,8 @@ from conftest import ROOT
 from scc_taichi import config, scenes
 from scc_taichi.solver import ISPH
 
-CONFIGS = sorted((ROOT / "configs").glob("*.json"))
+# the run configs (configs/ also holds a sweep file and a measured file: no scene of their own)
+CONFIGS = sorted(p for p in (ROOT / "configs").glob("*.json") if "scene" in json.loads(p.read_text()))
 # the 2 mm configs (10,000-15,000 particles) and those with kernels no fast test compiles run in the slow tier
 FAST = {"slump_coarse", "lbox_coarse", "tank"}
 

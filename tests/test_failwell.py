@@ -124,7 +124,7 @@ def test_watchdog_stops_keeps_outputs_and_exits_nonzero(tmp_path, sets, expect):
     from scc_taichi import app
 
     cfg = config.load(ROOT / "configs" / "slump_coarse.json",
-                      sets + ["run.t_end=1.0", "run.checkpoint_interval=0.0005", "run.frame_interval=0.001",
+                      sets + ["run.t_end=1.0", "run.checkpoint_interval=0.0005", "run.frame_interval=0.05",
                               "run.progress_interval=0"])
     res = app.run(cfg, str(tmp_path), log=lambda *a: None)
     s = res.summary

@@ -269,9 +269,10 @@ class ISPH:
         if kind is None:
             kind = self.cg_p.prepare(0.0, False, self.policy.for_ppe(closed=nfs == 0), num.ssor_omega)
         it, res = self.cg_p.iterate(kind, num.ppe_tol, num.ppe_max_iter)
-        if self.cg_p.coarse > 0 and self.policy.stalled(res, num.ppe_tol):
+        if self.cg_p.coarse > 0 and not res <= 100.0 * num.ppe_tol:
             # the deflated CG can break down (the 6 mm slump flow of 95 Pa / 34 Pa s squeezing
-            # through the cone's gap went to NaN at its 11th step): the same rows with SSOR, from p^n
+            # through the cone's gap went to NaN at its 11th step): where the run would stop
+            # (_check_cg), the same rows with SSOR from p^n
             self.policy.ppe_fell_back()
             self._ppe_guess()
             it2, res = self.cg_p.iterate(self.cg_p.prepare(0.0, False, "ssor", num.ssor_omega), num.ppe_tol,

@@ -11,8 +11,8 @@
   that a deflated step's ~20 iterations do not flip it back: hysteresis). The first step's count
   (from rest, a zero guess) is no measure of the flow's and is not taken. A deflated solve that
   stalls (short of the tolerance by more than STALL_FACTOR) is redone with SSOR, and SSOR is then
-  kept for BLOCK_STEPS steps. A deflated PPE solve that stalls or breaks down (a NaN residual) is
-  redone with SSOR from p^n at that step.
+  kept for BLOCK_STEPS steps. A deflated PPE solve that breaks down (a NaN residual, or one more
+  than 100x its tolerance, which would stop the run) is redone with SSOR from p^n at that step.
 
 The policy's whole state is :meth:`state` / :meth:`restore`: the checkpoint saves and restores it,
 so a resumed run chooses as the uninterrupted one.
@@ -32,7 +32,7 @@ class PreconditionerPolicy:
         self.visc_count = 0       # ... the last step's
         self.blocked_until = 0    # step before which auto keeps the viscous system on SSOR
         self.fallbacks = 0        # deflated viscous solves that stalled and were redone with SSOR
-        self.ppe_fallbacks = 0    # deflated PPE solves that stalled and were redone with SSOR
+        self.ppe_fallbacks = 0    # deflated PPE solves that broke down and were redone with SSOR
 
     # ------------------------------------------------------------------ choices
     def for_ppe(self, closed: bool) -> str:
@@ -59,7 +59,7 @@ class PreconditionerPolicy:
         self.visc_count = count
 
     def stalled(self, residual: float, tol: float) -> bool:
-        """Whether a deflated solve stalled or broke down (it is then redone with SSOR)."""
+        """Whether a deflated viscous solve stalled (it is then redone with SSOR)."""
         return not residual <= STALL_FACTOR * tol
 
     def ppe_fell_back(self):
