@@ -1,4 +1,5 @@
 """Every shipped config loads, builds its scene and takes two finite steps (PySPH-style smoke run)."""
+import json
 from pathlib import Path
 
 import numpy as np

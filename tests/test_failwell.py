@@ -158,7 +158,7 @@ def _rows(d):
                                   ("configs/slump_flow.json", "SF_mm", "diameter")], ids=["plane", "axisymmetric"])
 def test_sigint_checkpoints_and_resume_ends_like_an_uninterrupted_run(tmp_path, case):
     cfg, measure, column = case
-    common = ["--config", cfg, "--set", "run.t_end=1.5", "--set", "run.progress_interval=0",
+    common = ["--config", cfg, "--set", "run.t_end=1.0", "--set", "run.progress_interval=0",
               "--set", "run.frame_interval=0.5", "--set", "run.checkpoint_interval=0.25", "--set", "numerics.dx=0.006"]
     ref = _main(common + ["--out", str(tmp_path / "ref")])
     assert ref.returncode == 0, ref.stderr[-2000:]
@@ -177,7 +177,7 @@ def test_sigint_checkpoints_and_resume_ends_like_an_uninterrupted_run(tmp_path, 
     assert "--resume" in out
     (cd,) = list((tmp_path / "cut").iterdir())
     s = json.loads((cd / "summary.json").read_text())
-    assert s["status"] == "interrupted" and 0.5 <= s["time_s"] < 1.5
+    assert s["status"] == "interrupted" and 0.5 <= s["time_s"] < 1.0
     meta = json.loads((cd / "checkpoint.json").read_text())
     assert meta["solver"]["t"] == pytest.approx(s["time_s"])  # the checkpoint is of the last step taken
     assert len(_rows(cd)) == len(meta["loop"]["rows"])

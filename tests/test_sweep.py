@@ -221,7 +221,9 @@ def test_sigint_stops_cleanly(tmp_path):
     assert f"go on with: python main.py --resume {folder}" in out
     rows = sweep.read_results(folder / "results.csv")
     assert [r["status"] for r in rows] == ["not run"] * 3
-    deadline = time.time() + 20  # the point's run writes its checkpoint as it stops
+    # the point's run writes its checkpoint as it stops (after the kernels it is compiling: with an
+    # empty Taichi cache on a loaded machine that can take a minute)
+    deadline = time.time() + 90
     while time.time() < deadline and not list(folder.glob("points/p0000/*/summary.json")):
         time.sleep(0.5)
     (summary,) = folder.glob("points/p0000/*/summary.json")
