@@ -269,7 +269,7 @@ class ISPH:
         if kind is None:
             kind = self.cg_p.prepare(0.0, False, self.policy.for_ppe(closed=nfs == 0), num.ssor_omega)
         it, res = self.cg_p.iterate(kind, num.ppe_tol, num.ppe_max_iter)
-        if self.cg_p.coarse > 0 and not res <= 100.0 * num.ppe_tol:
+        if self.cg_p.coarse > 0 and self._broke_down(res, num.ppe_tol):
             # the deflated CG can break down (the 6 mm slump flow of 95 Pa / 34 Pa s squeezing
             # through the cone's gap went to NaN at its 11th step): where the run would stop
             # (_check_cg), the same rows with SSOR from p^n
@@ -325,12 +325,17 @@ class ISPH:
         paper's projection, whose u* carries the whole dt g; 0 for the incremental one."""
         return 0.0 if self.incremental else dt
 
+    @staticmethod
+    def _broke_down(res: float, tol: float) -> bool:
+        """A CG result further than 100x off its tolerance (the f32 floor), or not finite."""
+        return not (math.isfinite(res) and res <= 100.0 * tol)
+
     def _check_cg(self, what: str, it: int, res: float, tol: float, max_iter: int):
         """A CG that stops short of its tolerance but within 100x of it (the f32 floor) is counted
-        and the run goes on; one further off, or not finite, stops the run."""
+        and the run goes on; one that broke down stops the run."""
         if res <= tol:
             return
-        if math.isfinite(res) and res <= 100.0 * tol:
+        if not self._broke_down(res, tol):
             self.cg_shortfalls[what] += 1
             return
         raise SolverError(f"{what} CG did not converge at t = {self.t:.4f} s: relative residual {res:.2e} "
@@ -441,6 +446,7 @@ class ISPH:
         for i in range(nf):
             b = self.state.u[i]
             phi = 1.0
+            ri = 1.0
             if ti.static(self.axi):  # row i times phi_i = V_i r_i / dx^2 (eq. (53))
                 ri = self._rad(i)
                 phi = self.state.vol[i] * ri
@@ -450,7 +456,7 @@ class ISPH:
                 j = self.nbrs.nbr[i, k]
                 w = 0.0
                 if ti.static(self.axi):
-                    w = c * self.state.vol[i] * (self._rad(i) * self.state.mu[i] + self._rad(j) * self.state.mu[j]) \
+                    w = c * self.state.vol[i] * (ri * self.state.mu[i] + self._rad(j) * self.state.mu[j]) \
                         * self.nbrs.F[i, k]
                 else:
                     w = c * (self.state.mu[i] + self.state.mu[j]) * self.nbrs.F[i, k]
