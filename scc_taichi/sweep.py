@@ -300,7 +300,7 @@ def _clock(s: float) -> str:
 
 class Progress:
     """The sweep's progress line: points done (of them failed), running, waiting, and the ETA from the
-    throughput measured so far (points finished in this session per wall second)."""
+    throughput measured so far (points finished by this invocation per wall second)."""
 
     def __init__(self, total: int, done_before: int, slots: int, log):
         self.total, self.before, self.slots, self.log = total, done_before, slots, log
