@@ -125,6 +125,10 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("checkpoint_interval", 1.0, float, "s",
           "simulated time between checkpoints (0 = only on SIGINT/SIGTERM); see --resume", lo=0.0, hi=1e4),
         P("threads", 0, int, "-", "CPU threads for Taichi (0 = Taichi's default)", lo=0, hi=1024),
+        P("realisation", 0, int, "-",
+          "0: the particles as the scene builds them; k >= 1: each start position moved by a random amount of "
+          "up to 1e-4 dx (seed k): another realisation of the same run, for its run-to-run scatter (a sweep's "
+          "repeats)", lo=0, hi=10**6),
     ),
 }
 

@@ -115,7 +115,9 @@ def smoothed(u: np.ndarray, y: np.ndarray):
 
 class Surrogate:
     """Each measure over the two parameters (the module docstring): ``f(key, theta)`` with theta of
-    shape (n, 2) in the parameters' units; ``scatter[key]``: the runs' rms scatter about it."""
+    shape (n, 2) in the parameters' units; ``scatter[key]``: the rms scatter of the mixes' values
+    about it; the runs of one mix (a sweep's repeats, run.realisation) enter as their mean, and
+    ``repeat_sd[key]`` is one run's standard deviation about that mean (None without repeats)."""
 
     def __init__(self, rows: list[dict], params: tuple, keys):
         self.params = params
@@ -128,13 +130,20 @@ class Surrogate:
         self.span = theta.min(axis=0), theta.max(axis=0)  # the models' [0, 1] coordinates
         if np.any(self.span[1] <= self.span[0]):
             raise ConfigError(f"--fit: the sweep must vary both {params[0]} and {params[1]}")
-        self.nodes, self.data, self.models, self.scatter = {}, {}, {}, {}
+        self.nodes, self.data, self.models, self.scatter, self.repeat_sd = {}, {}, {}, {}, {}
         for k in keys:
-            have = [(t, r[k]) for t, r in zip(theta, ok) if isinstance(r.get(k), float | int)]
-            if len(have) < 4:
-                raise ConfigError(f"--fit: the sweep gives {k} at {len(have)} points; it needs 4 or more")
-            self.nodes[k] = np.array([h[0] for h in have])
-            self.data[k] = np.array([h[1] for h in have], float)
+            groups: dict[tuple, list] = {}  # the runs of one mix (a sweep's repeats) -> their mean
+            for t, r in zip(theta, ok):
+                if isinstance(r.get(k), float | int):
+                    groups.setdefault(tuple(t), []).append(float(r[k]))
+            if len(groups) < 4:
+                raise ConfigError(f"--fit: the sweep gives {k} at {len(groups)} points; it needs 4 or more")
+            self.nodes[k] = np.array(list(groups), float)
+            self.data[k] = np.array([np.mean(v) for v in groups.values()])
+            # the pooled standard deviation of one run about its mix's mean (None without repeats)
+            dof = sum(len(v) - 1 for v in groups.values())
+            self.repeat_sd[k] = (math.sqrt(sum(np.sum((np.array(v) - np.mean(v)) ** 2) for v in groups.values()) / dof)
+                                 if dof else None)
             self.models[k], self.scatter[k] = smoothed(self.scale(self.nodes[k], *self.span), self.data[k])
         # the fit's box: where every measure has points around it (the intersection of their spans)
         self.lo = np.max([t.min(axis=0) for t in self.nodes.values()], axis=0)
@@ -336,6 +345,7 @@ def command(path, out_root=None, scheduler=None, workers=None, log=print) -> int
            "parameters": list(measured.parameters), "best": [float(b) for b in res.best],
            "interval_68": res.intervals, "chi2_min": res.chi2_min, "chi2_bound": res.bound,
            "predicted": res.predicted, "sigma_used": res.sigma, "scatter_of_runs": surr.scatter,
+           "repeat_sd": surr.repeat_sd,
            "warnings": res.warnings, "sweeps": [str(s) for s in measured.sweeps]}
     for (p, b), (lo, hi) in zip(zip(measured.parameters, res.best), res.intervals):
         log(f"fit: {_short(p)} = {b:.4g} {_unit(p)} (68.3 % region {lo:.4g}-{hi:.4g})")

@@ -32,14 +32,16 @@ import numpy as np
 from . import config, io, report
 from .config import ConfigError
 
-SWEEP_KEYS = ("base", "set", "axes", "output_dir", "name")
+SWEEP_KEYS = ("base", "set", "axes", "repeats", "output_dir", "name")
+REPEAT_KEY = "run.realisation"  # the axis of a sweep's repeats: the maps and the fit average over it
 SPACINGS = ("linear", "log")
 DONE = ("rest", "t_end", "failed", "refused")  # a row with one of these is final; others are run again
 FINISHED = ("rest", "t_end")  # a row whose measures are the run's result
 # the measures a row takes from a run's summary.json, where the scene has them
 MEASURES = ("SF_mm", "T500_s", "slump_flow_class", "viscosity_class", "final_spread_m", "passing_ratio_PL",
-            "T200_s", "T400_s", "analytic_diameter_m", "diameter_relative_difference", "analytic_spread_2d_m",
-            "spread_relative_difference", "steps", "wall_time_s")
+            "H1_m", "H2_m", "T200_s", "T400_s", "apparent_yield_stress_Pa", "analytic_diameter_m",
+            "diameter_relative_difference", "analytic_spread_2d_m", "spread_relative_difference", "wall_corrections",
+            "steps", "wall_time_s")
 # settings of a sweep's runs that change how they run, not what they compute
 EXECUTION = (
     "run.render=false", "run.gif=false", "run.vtk_interval=0", "run.progress_interval=0", "run.checkpoint_interval=0")
@@ -66,6 +68,10 @@ class Sweep:
                 values[key] = v
             out.append({"id": f"p{k:04d}", "values": values, "config": raw})
         return out
+
+    def mapped(self) -> list:
+        """The axes the maps and the fit are drawn over: all but the repeats' (run.realisation)."""
+        return [a for a in self.axes if a[0] != REPEAT_KEY]
 
     def as_dict(self) -> dict:
         return {"source": self.source, "name": self.name, "output_dir": self.output_dir, "base": self.base,
@@ -139,6 +145,13 @@ def load(path: str | Path) -> Sweep:
             raise ConfigError(f"{where}.key: {spec['key']} is swept twice")
         seen.add(spec["key"])
         axes.append((spec["key"], tuple(axis_values(where, spec))))
+    repeats = raw.get("repeats", 1)
+    if not isinstance(repeats, int) or isinstance(repeats, bool) or not 1 <= repeats <= 100:
+        raise ConfigError(f"sweep.repeats: got {repeats!r}; allowed: an integer in [1, 100]")
+    if repeats > 1:
+        if REPEAT_KEY in seen:
+            raise ConfigError(f"sweep.repeats: {REPEAT_KEY} is also an axis; give one of the two")
+        axes.append((REPEAT_KEY, tuple(range(repeats))))
     name = raw.get("name", path.stem)
     out = raw.get("output_dir", "outputs/sweeps")
     if not isinstance(name, str) or not isinstance(out, str):
@@ -387,8 +400,9 @@ def columns(sweep: Sweep, rows: list[dict]) -> list[str]:
     run's steps and wall time, the point's wall time (process start and compile included), attempts,
     the message and the run folder."""
     have = {k for r in rows for k, v in r.items() if v is not None}
-    measures = [k for k in MEASURES if k in have and k not in ("steps", "wall_time_s")]
-    return (["point", *(k for k, _ in sweep.axes), "status", *measures, "steps", "wall_time_s", "point_wall_s",
+    measures = [k for k in MEASURES if k in have and k not in ("wall_corrections", "steps", "wall_time_s")]
+    return (["point", *(k for k, _ in sweep.axes), "status", *measures,
+             *(["wall_corrections"] if "wall_corrections" in have else []), "steps", "wall_time_s", "point_wall_s",
              "attempts", "message", "run_dir"])
 
 
@@ -450,18 +464,21 @@ def _axis_scale(axis, set_scale, values):
 
 def grid(sweep: Sweep, rows: list[dict], key: str):
     """The measure ``key`` over the two leading axes as an array [len(axis 0), len(axis 1)] (NaN where
-    a point did not finish, status rest or t_end, or has no value), at the first value of any further
-    axis."""
-    (k0, v0), (k1, v1) = sweep.axes[:2]
-    z = np.full((len(v0), len(v1)), np.nan)
+    no point finished, status rest or t_end, with a value): the mean over the repeats (the axis
+    run.realisation) that finished, at the first value of any other further axis."""
+    axes = sweep.mapped()
+    (k0, v0), (k1, v1) = axes[:2]
+    total, count = np.zeros((len(v0), len(v1))), np.zeros((len(v0), len(v1)))
     for r in rows:
-        if (any(_index(v, r.get(k)) != 0 for k, v in sweep.axes[2:]) or not isinstance(r.get(key), (int, float))
-                or r.get("status") not in FINISHED):
+        if (any(_index(v, r.get(k)) != 0 for k, v in axes[2:])
+                or not isinstance(r.get(key), (int, float)) or r.get("status") not in FINISHED):
             continue
         i, j = _index(v0, r.get(k0)), _index(v1, r.get(k1))
         if i is not None and j is not None:
-            z[i, j] = r[key]
-    return z
+            total[i, j] += r[key]
+            count[i, j] += 1
+    with np.errstate(invalid="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
 def _index(values, v) -> int | None:
@@ -480,16 +497,26 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
 
     folder.mkdir(exist_ok=True)
     out = []
-    numeric = all(all(isinstance(v, (int, float)) for v in vals) for _, vals in sweep.axes[:2])
+    axes = sweep.mapped()
+    repeats = dict(sweep.axes).get(REPEAT_KEY)
+    numeric = bool(axes) and all(all(isinstance(v, (int, float)) for v in vals) for _, vals in axes[:2])
     for key, (label, bounds) in MAPS.items():
         if not any(isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED for r in rows) or not numeric:
             continue
         fig, ax = figure((7, 5))
-        if len(sweep.axes) == 1 or min(len(v) for _, v in sweep.axes[:2]) < 2:
-            k0, v0 = sweep.axes[0]
-            pts = sorted((r[k0], r[key]) for r in rows
-                         if isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED)
-            ax.plot(*zip(*pts), "o-")
+        if len(axes) == 1 or min(len(v) for _, v in axes[:2]) < 2:
+            k0, v0 = axes[0]
+            ys = {}
+            for r in rows:
+                i = _index(v0, r.get(k0))
+                if i is not None and isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED:
+                    ys.setdefault(i, []).append(r[key])
+            pts = [(v0[i], float(np.mean(ys[i]))) for i in sorted(ys)]
+            ax.plot(*zip(*pts), "o-", label=f"mean of {len(repeats)} realisations" if repeats else None)
+            if repeats:
+                ax.plot([v0[i] for i in sorted(ys) for _ in ys[i]], [y for i in sorted(ys) for y in ys[i]], "k.",
+                        ms=3, label="each realisation")
+                ax.legend(fontsize=8)
             for b, name in bounds:
                 ax.axhline(b, color="k", ls="--", lw=1)
                 ax.annotate(name, (pts[0][0], b), fontsize=8)
@@ -497,7 +524,7 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
             ax.set_ylabel(label)
             _axis_scale(ax.xaxis, ax.set_xscale, v0)
         else:
-            (k0, v0), (k1, v1) = sweep.axes[:2]
+            (k0, v0), (k1, v1) = axes[:2]
             z = grid(sweep, rows, key)
             X, Y = np.meshgrid(v0, v1, indexing="ij")
             zm = np.ma.masked_invalid(z)
@@ -518,7 +545,8 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
             ax.set_ylabel(_label(k1))
             _axis_scale(ax.xaxis, ax.set_xscale, v0)
             _axis_scale(ax.yaxis, ax.set_yscale, v1)
-            extra = ", ".join(f"{k} = {v[0]:g}" for k, v in sweep.axes[2:])
+            extra = ", ".join([f"{k} = {v[0]:g}" for k, v in axes[2:]]
+                              + ([f"mean of {len(repeats)} realisations"] if repeats else []))
             ax.set_title(label + (f" ({extra})" if extra else ""))
         out.append(save_figure(fig, folder / f"{key}.png"))
     return out

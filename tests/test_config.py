@@ -1,7 +1,10 @@
 """Configuration: every key declared once, unknown keys and bad values rejected by name."""
+import json
 import math
 
+import numpy as np
 import pytest
+from conftest import ROOT
 
 from scc_taichi import config
 from scc_taichi.config import ConfigError
@@ -57,3 +60,23 @@ def test_every_parameter_has_unit_and_description():
             assert p.unit and p.doc, p.key
             if p.kind in (int, float):
                 assert p.lo is not None and p.hi is not None, p.key
+
+
+def test_realisation_moves_the_start_positions_by_a_rounding_level_amount():
+    """run.realisation k >= 1: every fluid particle moved by at most 1e-4 dx, differently for each k,
+    the same for the same k; 0 is the lattice as built."""
+    from scc_taichi import scenes
+
+    raw = json.loads((ROOT / "configs" / "slump_flow.json").read_text())
+    raw["numerics"]["dx"] = 0.006
+
+    def fluid(k):
+        r = json.loads(json.dumps(raw))
+        r["run"]["realisation"] = k
+        return scenes.build(config.from_dict(r)).fluid
+
+    x0, x1, x2 = fluid(0), fluid(1), fluid(2)
+    d1 = np.abs(x1 - x0)
+    assert d1.max() <= 1e-4 * 0.006 and d1.min() < d1.max() and np.median(d1) > 1e-5 * 0.006
+    assert not np.array_equal(x1, x2) and np.array_equal(x1, fluid(1))
+    assert x1.shape == x0.shape and (x1[:, 0] > 0).all()

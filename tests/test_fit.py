@@ -1,7 +1,8 @@
 """The fit (scc_taichi/fit.py): on smooth measures (its own accuracy) and on real solver output: tests/data/fit_grid.csv is a 4 x 4 sweep of the
-axisymmetric slump flow at 6 mm to rest (tau_y 35-80 Pa x mu_p 25-70 Pa s, tests/data/fit_sweep.json)
-and fit_truth.csv one more run off its nodes (tau_y 57 Pa, mu_p 48 Pa s, fit_truth.json), both made
-by ``python -m benchmarks.fit_fixture`` (the sweep itself runs end to end in tests/test_sweep.py)."""
+axisymmetric slump flow at 3 mm to rest, three realisations of each mix (tau_y 35-80 Pa x mu_p 25-70
+Pa s, tests/data/fit_sweep.json), and fit_truth.csv three realisations of a mix off its nodes (tau_y
+57 Pa, mu_p 48 Pa s, fit_truth.json), both made by ``python -m benchmarks.fit_fixture`` (the sweep
+itself runs end to end in tests/test_sweep.py)."""
 import json
 import subprocess
 import sys
@@ -17,10 +18,11 @@ TRUE_TAU_Y, TRUE_MU_P = 57.0, 48.0
 
 
 def _truth():
-    (row,) = sweep.read_results(DATA / "fit_truth.csv")
-    assert row["material.yield_stress"] == TRUE_TAU_Y and row["material.plastic_viscosity"] == TRUE_MU_P
-    assert row["status"] == "rest"
-    return row
+    """The truth's measured values: the mean of its realisations (tests/data/fit_truth.csv)."""
+    rows = sweep.read_results(DATA / "fit_truth.csv")
+    assert len(rows) == 3 and all(r["status"] == "rest" for r in rows)
+    assert all(r["material.yield_stress"] == TRUE_TAU_Y and r["material.plastic_viscosity"] == TRUE_MU_P for r in rows)
+    return {k: float(np.mean([r[k] for r in rows])) for k in ("SF_mm", "T500_s")}
 
 
 def _measured(tmp_path, values, **extra):
@@ -32,10 +34,11 @@ def _measured(tmp_path, values, **extra):
 
 def test_fixture_is_the_grid():
     rows = sweep.read_results(DATA / "fit_grid.csv")
-    assert len(rows) == 16 and all(r["status"] in ("rest", "t_end") for r in rows)
+    assert len(rows) == 48 and all(r["status"] in ("rest", "t_end") for r in rows)
     taus = sorted({r["material.yield_stress"] for r in rows})
     mus = sorted({r["material.plastic_viscosity"] for r in rows})
     assert taus == [35, 50, 65, 80] and mus == [25, 40, 55, 70]
+    assert sorted({r["run.realisation"] for r in rows}) == [0, 1, 2]  # three realisations of each mix
     assert TRUE_TAU_Y not in taus and TRUE_MU_P not in mus  # the truth is off the nodes
 
 
@@ -67,18 +70,23 @@ def test_fit_recovers_a_smooth_mix_off_the_grid(tmp_path):
     assert res.surrogate.scatter["SF_mm"] < 2.0 and not res.warnings, res.warnings
 
 
-def test_fit_of_a_run_off_the_grid(tmp_path):
-    """The truth run's own SF and T500: at 6 mm the runs scatter about the trend (the leave-one-out
-    residual: some 40 mm in SF, 0.6 s in T500), more than tau_y and mu_p move them over the sweep, so
-    the fit says neither is identifiable, and its region holds the truth. (A 5 % / 10 % recovery from
-    such runs would need a resolution whose SF scatters by under ~1 %: docs/sweeps.md.)"""
+def test_fit_recovers_a_real_mix_off_the_grid(tmp_path):
+    """Real solver output (3 mm, three realisations of each mix): the truth's mean SF and T500, with
+    sigmas of about one run's scatter, give back its tau_y within 5 % and mu_p within 10 % (measured:
+    55.9 Pa, -1.9 %; 44.6 Pa s, -7.0 %), the truth inside the 68.3 % region. One run's scatter about
+    its mix's mean (pooled over the grid): ~10 mm in SF, ~0.2 s in T500 (T500 is ill-conditioned
+    where SF ends near 500 mm: the front creeps past it)."""
     t = _truth()
-    m = fit.load(_measured(tmp_path, {"SF_mm": (t["SF_mm"], 10.0), "T500_s": (t["T500_s"], 0.1)}))
-    res = fit.fit(sweep.read_results(DATA / "fit_grid.csv"), m)
-    assert 25.0 < res.surrogate.scatter["SF_mm"] < 80.0, res.surrogate.scatter
+    m = fit.load(_measured(tmp_path, {"SF_mm": (t["SF_mm"], 5.0), "T500_s": (t["T500_s"], 0.05)}))
+    rows = sweep.read_results(DATA / "fit_grid.csv")
+    res = fit.fit(rows, m)
+    tau, mu = res.best
+    assert abs(tau / TRUE_TAU_Y - 1) < 0.05 and abs(mu / TRUE_MU_P - 1) < 0.10, (tau, mu)
     (tlo, thi), (mlo, mhi) = res.intervals
     assert tlo <= TRUE_TAU_Y <= thi and mlo <= TRUE_MU_P <= mhi, res.intervals
-    assert any(w.startswith("tau_y is not identifiable") for w in res.warnings), res.warnings
+    assert not any(w.startswith("tau_y is not identifiable") for w in res.warnings), res.warnings
+    sd = res.surrogate.repeat_sd
+    assert 3.0 < sd["SF_mm"] < 15.0 and 0.02 < sd["T500_s"] < 0.4, sd
 
 
 def test_sf_alone_leaves_mu_p_unidentified(tmp_path):
@@ -145,3 +153,15 @@ def test_surrogate_smoothing():
         r["SF_mm"] += rng.normal(0.0, 30.0)
     s = fit.Surrogate(rows, fit.PARAMETERS, ["SF_mm"])
     assert 15.0 < s.scatter["SF_mm"] < 60.0
+
+
+def test_repeats_enter_as_their_mean():
+    """The runs of one mix (a sweep's repeats) are one node at their mean; repeat_sd is one run's
+    pooled standard deviation about it (None without repeats)."""
+    rows, _ = _smooth_rows()
+    offsets = (-6.0, 0.0, 6.0)  # three realisations of each mix, sd 6 mm about the mix's value
+    reps = [{**r, "SF_mm": r["SF_mm"] + d, "run.realisation": k} for r in rows for k, d in enumerate(offsets)]
+    s = fit.Surrogate(reps, fit.PARAMETERS, ["SF_mm"])
+    plain = fit.Surrogate(rows, fit.PARAMETERS, ["SF_mm"])
+    assert len(s.nodes["SF_mm"]) == 16 and np.allclose(s.data["SF_mm"], plain.data["SF_mm"])
+    assert s.repeat_sd["SF_mm"] == pytest.approx(6.0) and plain.repeat_sd["SF_mm"] is None

@@ -133,6 +133,49 @@ def test_grid_of_a_log_axis_read_back(tmp_path):
     assert z[0].tolist() == [600.0, 601.0, 602.0] and z[1, 0] == 603.0 and z[1, 1] != z[1, 1]
 
 
+def _write_repeats(tmp_path, axes, repeats):
+    path = _write_sweep(tmp_path, axes)
+    raw = json.loads(path.read_text())
+    path.write_text(json.dumps({**raw, "repeats": repeats}))
+    return path
+
+
+def test_repeats_are_realisations_the_maps_average(tmp_path):
+    """repeats: N runs of each mix as the last axis run.realisation = 0 .. N-1 (0 the plain run); the
+    maps and grid() give the mean of a mix's finished realisations, drawn over the other axes."""
+    from scc_taichi import io
+
+    sw = sweep.load(_write_repeats(tmp_path, [{"key": "material.yield_stress", "values": [30.0, 60.0]},
+                                              {"key": "material.plastic_viscosity", "values": [20.0, 60.0]}], 3))
+    assert sw.axes[-1] == ("run.realisation", (0, 1, 2)) and [k for k, _ in sw.mapped()] == [
+        "material.yield_stress", "material.plastic_viscosity"]
+    pts = sw.points()
+    assert len(pts) == 12 and [p["config"]["run"]["realisation"] for p in pts[:3]] == [0, 1, 2]
+    rows = [{"point": p["id"], **p["values"], "status": "rest",
+             "SF_mm": 700.0 - p["values"]["material.yield_stress"] + 10.0 * p["values"]["run.realisation"]}
+            for p in pts]
+    rows[2]["status"] = "failed"  # the mean is over the realisations that finished
+    io.write_csv(tmp_path / "results.csv", rows, sweep.columns(sw, rows))
+    back = sweep.read_results(tmp_path / "results.csv")
+    z = sweep.grid(sw, back, "SF_mm")
+    assert z.tolist() == [[675.0, 680.0], [650.0, 650.0]]
+    assert {m.name for m in sweep.write_maps(sw, back, tmp_path / "maps")} == {"SF_mm.png"}
+    one = sweep.load(_write_repeats(tmp_path, [{"key": "material.yield_stress", "values": [30.0, 60.0, 90.0]}], 2))
+    rows = [{"point": p["id"], **p["values"], "status": "rest", "SF_mm": 600.0 + p["values"]["run.realisation"]}
+            for p in one.points()]
+    assert [m.name for m in sweep.write_maps(one, rows, tmp_path / "maps1")] == ["SF_mm.png"]  # a line, not a map
+
+
+def test_bad_repeats_refused(tmp_path):
+    axes = [{"key": "material.yield_stress", "values": [30.0]}]
+    for rep, msg in ((0, "sweep.repeats: got 0; allowed: an integer in [1, 100]"),
+                     (2.5, "sweep.repeats: got 2.5"), (True, "sweep.repeats: got True")):
+        with pytest.raises(config.ConfigError, match=msg.replace("[", r"\[").replace("]", r"\]")):
+            sweep.load(_write_repeats(tmp_path, axes, rep))
+    with pytest.raises(config.ConfigError, match="run.realisation is also an axis"):
+        sweep.load(_write_repeats(tmp_path, axes + [{"key": "run.realisation", "values": [0, 1]}], 2))
+
+
 def test_sf_class_bounds():
     """The SF map's boundaries sit between the EN 206 classes as report.slump_flow_class rounds."""
     from scc_taichi.report import slump_flow_class

@@ -10,6 +10,8 @@ and one JSON file under configs/.
 """
 from __future__ import annotations
 
+import numpy as np
+
 from . import dam_break, lbox, plates, slump, tank
 from .base import Scene, SceneType, check_resolution, hydrostatic, lattice_in  # noqa: F401
 from .lbox import bar_clear_gap, lbox_bars  # noqa: F401
@@ -19,5 +21,17 @@ SCENE_TYPES: dict[str, SceneType] = {t.name: t for t in (slump.TYPE, lbox.TYPE, 
                                                           plates.TYPE)}
 
 
+REALISATION_AMPLITUDE = 1e-4  # dx: a realisation's largest move of a start position
+
+
 def build(cfg) -> Scene:
-    return SCENE_TYPES[cfg.scene_type].build(cfg)
+    """The scene of ``cfg``; with ``run.realisation`` k >= 1 each fluid particle's start position moved by
+    a uniform random amount in [-a, a]^2, a = 1e-4 dx (NumPy's default generator seeded k): a change far
+    below any length of the flow (0.3 um at 3 mm) but above the rounding of an f32 coordinate, which
+    the flow then amplifies as rounding differences do: another realisation of the same run."""
+    scene = SCENE_TYPES[cfg.scene_type].build(cfg)
+    k = cfg.run.realisation
+    if k:
+        a = REALISATION_AMPLITUDE * cfg.numerics.dx
+        scene.fluid = scene.fluid + np.random.default_rng(k).uniform(-a, a, scene.fluid.shape)
+    return scene
