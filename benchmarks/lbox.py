@@ -1,44 +1,144 @@
-"""L-box: passing ratio, T200/T400 and wall time for the bar variants and mixes.
+"""L-box: PL, H1, H2, T200, T400, the apparent yield stress and the wall corrections for 0, 2 and 3
+bars, each run in several rounding-level realisations, and the resting profiles against the static
+yield-stress layer.
 
-    python -m benchmarks.lbox [config ...]   # default: lbox_coarse with 0, 2 and 3 bars;
-                                             # writes benchmarks/results/lbox.json
-"""
+    python -m benchmarks.lbox [--config lbox_coarse] [--repeats 3] [--workers 2] [--dx 0.004]
+    python -m benchmarks.lbox --from outputs/sweeps/lbox_coarse_bars_<stamp>   # tabulate a finished sweep
+
+The cases are a sweep (scc_taichi.sweep: scene.bars = 0, 2, 3 and ``repeats`` realisations,
+run.realisation = 0 .. N-1) on a LocalCluster, each run to rest on its levels (front, H1 and H2:
+method.md eq. (47)) or its config's t_end. Writes benchmarks/results/lbox.json (every run and each
+case's mean and standard deviation) and lbox.png (PL of every realisation against the bars; the
+resting free surfaces against the static layer h^2 = H2^2 + 2 tau_y (x_end - x) / (rho g), the
+yield-stress solution through the depth at the end wall), and prints the table."""
+import argparse
+import json
 import sys
+import tempfile
+from pathlib import Path
 
-from ._common import machine, table, write
+import numpy as np
 
-CASES = {
-    "0 bars": ["scene.bars=0"],
-    "2 bars": ["scene.bars=2"],
-    "3 bars": ["scene.bars=3"],
-}
+from ._common import RESULTS, ROOT, machine, table, write
 
-
-def one(label, sets, base="lbox_coarse"):
-    from scc_taichi import app, config
-
-    from ._common import ROOT
-
-    cfg = config.load(ROOT / "configs" / f"{base}.json",
-                      ["run.render=false", "run.vtk_interval=0", "run.progress_interval=0", "run.t_end=20", *sets])
-    res = app.run(cfg, str(ROOT / "outputs" / "benchmarks"), log=lambda *a: None)
-    s = res.summary
-    return {"case": label, "config": base, "dx_mm": cfg.numerics.dx * 1e3, "particles": s["particles"],
-            "status": s["status"], "t_end_s": s["time_s"], "steps": s["steps"], "wall_s": s["wall_time_s"],
-            "H1_m": s["H1_m"], "H2_m": s["H2_m"], "PL": s["passing_ratio_PL"], "T200_s": s["T200_s"],
-            "T400_s": s["T400_s"], "reached_end_s": s["reached_end_s"],
-            "apparent_tau_y_Pa": s["apparent_yield_stress_Pa"], "tau_y_Pa": cfg.material.yield_stress,
-            "wall_corrections": s["wall_corrections"], "message": s["message"], "run_dir": str(res.run_dir)}
+BARS = [0, 2, 3]
 
 
-def main(argv):
-    from scc_taichi import runtime
+def run_sweep(base: str, repeats: int, workers, dx) -> Path:
+    from scc_taichi import sweep
 
-    runtime.init("cpu", "f32")
-    rows = [one(k, v) for k, v in CASES.items()]
-    print(table(rows, ["case", "dx_mm", "particles", "status", "t_end_s", "steps", "wall_s", "H1_m", "H2_m", "PL",
-                       "T200_s", "T400_s", "apparent_tau_y_Pa", "wall_corrections"]))
-    print(f"written: {write('lbox', {'machine': machine(), 'rows': rows})}")
+    sets = ["run.vtk_interval=0"] + ([f"numerics.dx={dx}"] if dx else [])
+    spec = {"base": str(ROOT / "configs" / f"{base}.json"), "set": sets,
+            "axes": [{"key": "scene.bars", "values": BARS}], "repeats": repeats,
+            "output_dir": str(ROOT / "outputs" / "sweeps"), "name": f"{base}_bars"}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "lbox_sweep.json"
+        path.write_text(json.dumps(spec))
+        folder, _, complete = sweep.run(sweep.load(path), workers=workers)
+    if not complete:
+        sys.exit(130)
+    return folder
+
+
+def runs_of(folder: Path) -> list[dict]:
+    """Each point's run: its summary.json's measures and final profile."""
+    from scc_taichi import sweep
+
+    out = []
+    for row in sweep.read_results(folder / "results.csv"):
+        run_dir = Path(row["run_dir"]) if row.get("run_dir") else None
+        s = json.loads((run_dir / "summary.json").read_text()) if run_dir and (run_dir / "summary.json").exists() else {}
+        cfg = json.loads((run_dir / "config.json").read_text()) if run_dir else {}
+        out.append({"bars": int(row["scene.bars"]), "realisation": int(row.get("run.realisation") or 0),
+                    "status": row["status"], "t_s": s.get("time_s"), "steps": s.get("steps"),
+                    "wall_s": s.get("wall_time_s"), "particles": s.get("particles"),
+                    "dx_mm": 1e3 * cfg.get("numerics", {}).get("dx", float("nan")),
+                    "H1_mm": 1e3 * s["H1_m"] if "H1_m" in s else None, "H2_mm": 1e3 * s["H2_m"] if "H2_m" in s else None,
+                    "PL": s.get("passing_ratio_PL"), "T200_s": s.get("T200_s"), "T400_s": s.get("T400_s"),
+                    "apparent_tau_y_Pa": s.get("apparent_yield_stress_Pa"),
+                    "tau_y_Pa": cfg.get("material", {}).get("yield_stress"),
+                    "rho": cfg.get("material", {}).get("density"),
+                    "wall_corrections": s.get("wall_corrections"), "profile": s.get("final_profile"),
+                    "run_dir": str(run_dir) if run_dir else ""})
+    return out
+
+
+def cases(runs: list[dict]) -> list[dict]:
+    """Per bar count: the mean and standard deviation (ddof 1) of each measure over its realisations."""
+    out = []
+    for b in BARS:
+        rs = [r for r in runs if r["bars"] == b and r["status"] in ("rest", "t_end")]
+        if not rs:
+            continue
+        c = {"bars": b, "runs": len(rs), "at_rest": sum(r["status"] == "rest" for r in rs)}
+        for k in ("t_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s", "apparent_tau_y_Pa", "wall_corrections", "wall_s"):
+            v = np.array([r[k] for r in rs if r[k] is not None], float)
+            c[k] = float(v.mean()) if len(v) else None
+            c[k + "_sd"] = float(v.std(ddof=1)) if len(v) > 1 else None
+            c[k + "_range"] = [float(v.min()), float(v.max())] if len(v) else None
+        out.append(c)
+    return out
+
+
+def plot(runs: list[dict], path: Path) -> Path:
+    from scc_taichi.metrics import figure, save_figure
+
+    fig, a = figure((12, 4.2))
+    a.remove()
+    a, b = fig.add_subplot(121), fig.add_subplot(122)
+    for r in runs:
+        if r["PL"] is not None:
+            a.plot(r["bars"] + 0.06 * (r["realisation"] - 1), r["PL"], "o", color=f"C{r['bars']}")
+    a.axhline(0.8, color="k", ls="--", lw=1)
+    a.annotate("PL = 0.80 (PA1 / PA2)", (0, 0.805), fontsize=8)
+    a.set_xticks(BARS)
+    a.set_xlabel("bars")
+    a.set_ylabel("passing ratio PL = H2 / H1")
+    a.set_title(f"PL of each realisation, dx = {runs[0]['dx_mm']:g} mm")
+    a.grid(alpha=0.3)
+    for r in runs:
+        if not r["profile"]:
+            continue
+        p = np.array(r["profile"])
+        x_end = p[-1, 0]
+        ls = "-" if r["realisation"] == 0 else ":"
+        b.plot(p[:, 0], 1e3 * p[:, 1], ls, color=f"C{r['bars']}", lw=1,
+               label=f"{r['bars']} bars" if r["realisation"] == 0 else None)
+        if r["realisation"] == 0 and r["H2_mm"] and r["tau_y_Pa"]:
+            xs = np.linspace(0.2, x_end, 50)
+            h = np.sqrt((r["H2_mm"] / 1e3) ** 2 + 2 * r["tau_y_Pa"] * (x_end - xs) / (r["rho"] * 9.81))
+            b.plot(xs, 1e3 * h, "--", color=f"C{r['bars']}", lw=1.5,
+                   label=f"static layer through H2, tau_y {r['tau_y_Pa']:g} Pa" if r["bars"] == BARS[-1] else None)
+    b.set_xlabel("x from the back wall [m]")
+    b.set_ylabel("free surface [mm]")
+    b.set_title("resting free surfaces (dotted: other realisations)")
+    b.set_ylim(0, 140)
+    b.grid(alpha=0.3)
+    b.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="lbox_coarse")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--dx", type=float, default=None)
+    ap.add_argument("--from", dest="folder", default=None, help="a finished sweep folder to tabulate")
+    args = ap.parse_args(argv)
+    folder = Path(args.folder) if args.folder else run_sweep(args.config, args.repeats, args.workers, args.dx)
+    runs = runs_of(folder)
+    per_case = cases(runs)
+    cols = ["bars", "realisation", "status", "t_s", "steps", "wall_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s",
+            "apparent_tau_y_Pa", "wall_corrections"]
+    print(table(runs, cols))
+    for c in per_case:
+        print(f"{c['bars']} bars ({c['runs']} runs, {c['at_rest']} at rest): PL {c['PL']:.3f} +- {c['PL_sd'] or 0:.3f} "
+              f"({c['PL_range'][0]:.3f}-{c['PL_range'][1]:.3f}), apparent tau_y {c['apparent_tau_y_Pa_range'][0]:.1f}-"
+              f"{c['apparent_tau_y_Pa_range'][1]:.1f} Pa, corrections {c['wall_corrections_range'][0]:.0f}-"
+              f"{c['wall_corrections_range'][1]:.0f}, at rest at {c['t_s_range'][0]:.1f}-{c['t_s_range'][1]:.1f} s")
+    png = plot(runs, RESULTS / "lbox.png")
+    print(f"written: {write('lbox', {'machine': machine(), 'sweep': str(folder), 'cases': per_case, 'runs': runs})}, {png}")
 
 
 if __name__ == "__main__":

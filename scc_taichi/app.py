@@ -176,7 +176,7 @@ class _Run:
 
     def _restore_loop(self, loop):
         """The loop state that ``save_checkpoint`` wrote."""
-        self.rows, self.fronts = loop["rows"], [tuple(f) for f in loop["fronts"]]
+        self.rows, self.fronts = loop["rows"], [(t, tuple(f) if isinstance(f, (list, tuple)) else (f,)) for t, f in loop["fronts"]]
         self.next_sample, self.next_frame = loop["next_sample"], loop["next_frame"]
         self.t_first_step, self.wall_before = loop["first_step_s"], loop["wall_s"]
         self.next_ckpt = loop["next_checkpoint"]
@@ -212,7 +212,7 @@ class _Run:
         self.next_sample = sim.t + self.sample_dt
         if len(self.rows) % 200 == 0:  # a long run's time series is readable while it runs
             io.write_csv(self.run_dir / "timeseries.csv", self.rows, self.mets.columns)
-        f = self.mets.front(snap["x"])
+        f = self.mets.rest_levels(snap["x"])
         if f is not None:
             self.fronts.append((sim.t, f))
         if need_frame:
@@ -361,8 +361,9 @@ def exit_code(result: RunResult) -> int:
 
 def at_rest(cfg, mets, snap, row, fronts, t) -> bool:
     """The at-rest test (method.md eq. (47)) at time t: the scene allows it, the largest speed of
-    the last sample ``row`` is below run.rest_speed, and every front of the last rest_window
-    (``fronts``: (t, front)) lies within rest_front_speed * rest_window."""
+    the last sample ``row`` is below run.rest_speed, and each of the scene's rest levels (the front;
+    the L-box: the front, H1 and H2) has stayed within rest_front_speed * rest_window over every
+    sample of the last rest_window (``fronts``: (t, levels))."""
     r = cfg.run
     if t < r.rest_min_time or not mets.ready_for_rest(t, snap):
         return False
@@ -374,7 +375,7 @@ def at_rest(cfg, mets, snap, row, fronts, t) -> bool:
             return False
         # every sample of the window, not only its ends: a front particle knocked back by a step
         # can bring the front to where it was two seconds before while it still creeps
-        seen = [f for (_, f) in fronts[start[-1]:]]
-        if max(seen) - min(seen) > r.rest_front_speed * r.rest_window:
+        seen = np.array([f for (_, f) in fronts[start[-1]:]])
+        if np.any(seen.max(axis=0) - seen.min(axis=0) > r.rest_front_speed * r.rest_window):
             return False
     return True

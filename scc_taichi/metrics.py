@@ -44,8 +44,14 @@ class Metrics:
         self.dx = cfg.numerics.dx
 
     def front(self, x: np.ndarray) -> float | None:
-        """The quantity whose rate decides 'at rest' (None: use the speed alone)."""
+        """The scene's front [m] (None: the scene has none)."""
         return None
+
+    def rest_levels(self, x: np.ndarray) -> tuple | None:
+        """The quantities [m] whose rates decide 'at rest' (method.md eq. (47)): the front (None: the
+        speed alone decides)."""
+        f = self.front(x)
+        return None if f is None else (f,)
 
     def sample(self, snap: dict, info) -> dict:
         u = snap["u"]

@@ -150,3 +150,19 @@ def test_at_rest_needs_the_front_still_over_the_whole_window():
     assert app.at_rest(cfg, Ready(), None, row, still, 5.0)
     assert not app.at_rest(cfg, Ready(), None, {"max_speed": 0.02}, still, 5.0)  # a fast particle
     assert not app.at_rest(cfg, Ready(), None, row, still[:15], 1.4)  # no full window yet
+    # several levels (the L-box: front, H1, H2): the front stopped at the end wall while H1 settles
+    settling = [(t, (0.6, 0.1 - 5e-4 * t, 0.06)) for t, _ in creep]
+    assert not app.at_rest(cfg, Ready(), None, row, settling, 5.0)
+    assert app.at_rest(cfg, Ready(), None, row, [(t, (0.6, 0.1, f)) for t, f in still], 5.0)
+
+
+def test_the_lbox_rests_on_its_levels():
+    """The L-box's rest levels are the front and both depths, H1 and H2 (method.md eq. (47))."""
+    from scc_taichi import config, scenes
+    from scc_taichi.scenes.lbox import LBoxMetrics
+
+    cfg = config.load(ROOT / "configs" / "lbox_coarse.json")
+    scene = scenes.build(cfg)
+    m = LBoxMetrics(cfg, scene, None)
+    lv = m.rest_levels(scene.fluid)
+    assert len(lv) == 3 and lv[0] == m.front(scene.fluid) and lv[1:] == m.heights(scene.fluid)

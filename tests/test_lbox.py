@@ -204,18 +204,22 @@ def test_lbox_run_folder_and_the_gate_and_bars_in_the_frames(tmp_path):
 
 @pytest.mark.slow
 def test_coarse_lbox_to_rest_within_its_band(tmp_path):
-    """configs/lbox_coarse.json (2 bars, 4 mm) to rest, against the band of its rounding-level
-    realisations (sort order, f32 / f64: H1 101-106 mm, PL 0.57-0.77, T400 0.57-0.64 s): H1 within
-    one dx of 103.5 mm, PL between 0.5 and 0.85 (H2 is a heap at the end wall a few particles high:
-    one particle layer moves PL by ~0.04), T400 within 0.05 s of 0.61 s. The floor clamp keeps the
-    safety net idle (0-2 corrections measured; 200-440 without it)."""
+    """configs/lbox_coarse.json (2 bars, 4 mm) to rest on its levels (front, H1 and H2 within 0.4 mm
+    over 2 s), against the band of its rounding-level realisations (run.realisation 0-2: at rest at
+    11.9-14.9 s, PL 0.691-0.704, H1 95.6-97.8 mm, T400 0.636-0.646 s, apparent tau_y 58.6-63.6 Pa,
+    8-12 corrections). A front-only at-rest test stopped it at 3.9 s, when the front had reached the
+    end wall but the trough layer had not settled (apparent tau_y 89 Pa for the 56.3 Pa set, PL 0.61):
+    here the layer is within 20 % of the mix's yield stress."""
     from scc_taichi import app
 
-    cfg = config.load(ROOT / "configs" / "lbox_coarse.json", ["run.render=false", "run.progress_interval=0"])
+    cfg = config.load(ROOT / "configs" / "lbox_coarse.json",
+                      ["run.render=false", "run.vtk_interval=0", "run.progress_interval=0"])
     res = app.run(cfg, str(tmp_path), log=lambda *a: None)
     s = res.summary
     assert s["status"] == "rest", s["message"]
-    assert abs(s["H1_m"] - 0.1035) <= cfg.numerics.dx
-    assert 0.5 <= s["passing_ratio_PL"] <= 0.85
-    assert abs(s["T400_s"] - 0.61) <= 0.05
-    assert s["wall_corrections"] <= 10
+    assert s["time_s"] > 8.0  # the levels, not the front, decided
+    assert abs(s["H1_m"] - 0.0965) <= cfg.numerics.dx
+    assert 0.62 <= s["passing_ratio_PL"] <= 0.78
+    assert abs(s["T400_s"] - 0.64) <= 0.05
+    assert s["apparent_yield_stress_Pa"] <= 1.2 * cfg.material.yield_stress
+    assert s["wall_corrections"] <= 30
