@@ -4,11 +4,12 @@ yield-stress layer.
 
     python -m benchmarks.lbox [--config lbox_coarse] [--repeats 3] [--workers 2] [--dx 0.004]
     python -m benchmarks.lbox --from outputs/sweeps/lbox_coarse_bars_<stamp>   # tabulate a finished sweep
+    python -m benchmarks.lbox --config lbox --repeats 1                  # the 2 mm configs: lbox_lbox.json
 
 The cases are a sweep (scc_taichi.sweep: scene.bars = 0, 2, 3 and ``repeats`` realisations,
 run.realisation = 0 .. N-1) on a LocalCluster, each run to rest on its levels (front, H1 and H2:
 method.md eq. (47)) or its config's t_end. Writes benchmarks/results/lbox.json (every run and each
-case's mean and standard deviation) and lbox.png (PL of every realisation against the bars; the
+case's mean and standard deviation; lbox_<config>[_<dx>mm].json for another config or dx) and lbox.png (PL of every realisation against the bars; the
 resting free surfaces against the static layer h^2 = H2^2 + 2 tau_y (x_end - x) / (rho g), the
 yield-stress solution through the depth at the end wall), and prints the table."""
 import argparse
@@ -137,8 +138,10 @@ def main(argv=None):
               f"({c['PL_range'][0]:.3f}-{c['PL_range'][1]:.3f}), apparent tau_y {c['apparent_tau_y_Pa_range'][0]:.1f}-"
               f"{c['apparent_tau_y_Pa_range'][1]:.1f} Pa, corrections {c['wall_corrections_range'][0]:.0f}-"
               f"{c['wall_corrections_range'][1]:.0f}, at rest at {c['t_s_range'][0]:.1f}-{c['t_s_range'][1]:.1f} s")
-    png = plot(runs, RESULTS / "lbox.png")
-    print(f"written: {write('lbox', {'machine': machine(), 'sweep': str(folder), 'cases': per_case, 'runs': runs})}, {png}")
+    # lbox.json / lbox.png for the default (lbox_coarse at its dx); lbox_<config>[_<dx>mm] otherwise
+    name = "lbox" + ("" if args.config == "lbox_coarse" else f"_{args.config}") + (f"_{1e3 * args.dx:g}mm" if args.dx else "")
+    png = plot(runs, RESULTS / f"{name}.png")
+    print(f"written: {write(name, {'machine': machine(), 'sweep': str(folder), 'cases': per_case, 'runs': runs})}, {png}")
 
 
 if __name__ == "__main__":
