@@ -2,10 +2,11 @@
 
     python -m benchmarks.fit_fixture [--workers 2]
 
-Runs the sweep tests/data/fit_sweep.json (the axisymmetric slump flow at 6 mm to rest, a 4 x 4 grid
-over tau_y 35-80 Pa and mu_p 25-70 Pa s) and the one-point sweep tests/data/fit_truth.json (tau_y
-57 Pa, mu_p 48 Pa s: off the grid's nodes), then copies their results.csv files into tests/data/
-(the run_dir column emptied: the run folders stay under outputs/)."""
+Runs the sweep tests/data/fit_sweep.json (the axisymmetric slump flow at 3 mm to rest or 30 s, a 4 x 4
+grid over tau_y 35-80 Pa and mu_p 25-70 Pa s, three realisations a mix: 48 runs, 21 min on 2 workers
+of the 2-core VM) and tests/data/fit_truth.json (tau_y 57 Pa, mu_p 48 Pa s, off the grid's nodes,
+three realisations), then copies their results.csv files into tests/data/ (the run_dir column
+emptied: the run folders stay under outputs/)."""
 import argparse
 import csv
 from pathlib import Path

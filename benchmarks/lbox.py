@@ -11,7 +11,9 @@ run.realisation = 0 .. N-1) on a LocalCluster, each run to rest on its levels (f
 method.md eq. (47)) or its config's t_end. Writes benchmarks/results/lbox.json (every run and each
 case's mean and standard deviation; lbox_<config>[_<dx>mm].json for another config or dx) and lbox.png (PL of every realisation against the bars; the
 resting free surfaces against the static layer h^2 = H2^2 + 2 tau_y (x_end - x) / (rho g), the
-yield-stress solution through the depth at the end wall), and prints the table."""
+yield-stress solution through the depth at the end wall) and each case's static prediction
+(:func:`static_levels`: H1, H2 and PL of a resting yield-stress layer of the hopper's area), and
+prints the table."""
 import argparse
 import json
 import sys
@@ -58,10 +60,40 @@ def runs_of(folder: Path) -> list[dict]:
                     "PL": s.get("passing_ratio_PL"), "T200_s": s.get("T200_s"), "T400_s": s.get("T400_s"),
                     "apparent_tau_y_Pa": s.get("apparent_yield_stress_Pa"),
                     "tau_y_Pa": cfg.get("material", {}).get("yield_stress"),
-                    "rho": cfg.get("material", {}).get("density"),
+                    "rho": cfg.get("material", {}).get("density"), "scene": cfg.get("scene"),
                     "wall_corrections": s.get("wall_corrections"), "profile": s.get("final_profile"),
                     "run_dir": str(run_dir) if run_dir else ""})
     return out
+
+
+def static_levels(scene: dict, tau_y: float, rho: float, g: float = 9.81) -> dict:
+    """The L-box at rest as a thin plane yield-stress layer (no inertia): downstream of the bars
+    h^2 = H2^2 + 2 tau_y (x_end - x) / (rho g) (a no-slip floor at yield), upstream the same law from
+    the level past the bars raised by the bars' step dh = 2 tau_y d / (g_c rho g) (the plastic limit
+    of the slots between bars: length d, the bar diameter, clear gap g_c; 0 without bars), and the
+    section's area that of the filled hopper. H1 is the mean depth over the hopper, H2 the depth at
+    the end wall [m]; PL = H2 / H1."""
+    from scipy.optimize import brentq
+
+    lh, x_end = scene["hopper_length"], scene["hopper_length"] + scene["trough_length"]
+    x_b = lh + scene["bar_offset"]
+    n = scene["bars"]
+    gap = (scene["trough_height"] - n * scene["bar_diameter"]) / (n + 1)
+    step = 2.0 * tau_y * scene["bar_diameter"] / gap / (rho * g) if n else 0.0
+    x = np.linspace(0.0, x_end, 8001)
+    k = 2.0 * tau_y / (rho * g)
+
+    def h_of(h2):
+        h = np.sqrt(h2 * h2 + k * (x_end - x))
+        up = x < x_b
+        hb = np.sqrt(h2 * h2 + k * (x_end - x_b)) + step
+        h[up] = np.sqrt(hb * hb + k * (x_b - x[up]))
+        return h
+
+    area = lh * scene["fill_height"]
+    h2 = brentq(lambda v: np.trapezoid(h_of(v), x) - area, 1e-6, scene["fill_height"])
+    h1 = float(h_of(h2)[x <= lh].mean())
+    return {"H1_mm": 1e3 * h1, "H2_mm": 1e3 * h2, "PL": h2 / h1, "bar_step_mm": 1e3 * step}
 
 
 def cases(runs: list[dict]) -> list[dict]:
@@ -71,7 +103,8 @@ def cases(runs: list[dict]) -> list[dict]:
         rs = [r for r in runs if r["bars"] == b and r["status"] in ("rest", "t_end")]
         if not rs:
             continue
-        c = {"bars": b, "runs": len(rs), "at_rest": sum(r["status"] == "rest" for r in rs)}
+        c = {"bars": b, "runs": len(rs), "at_rest": sum(r["status"] == "rest" for r in rs),
+             "static": static_levels(rs[0]["scene"], rs[0]["tau_y_Pa"], rs[0]["rho"])}
         for k in ("t_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s", "apparent_tau_y_Pa", "wall_corrections", "wall_s"):
             v = np.array([r[k] for r in rs if r[k] is not None], float)
             c[k] = float(v.mean()) if len(v) else None
@@ -137,7 +170,9 @@ def main(argv=None):
         print(f"{c['bars']} bars ({c['runs']} runs, {c['at_rest']} at rest): PL {c['PL']:.3f} +- {c['PL_sd'] or 0:.3f} "
               f"({c['PL_range'][0]:.3f}-{c['PL_range'][1]:.3f}), apparent tau_y {c['apparent_tau_y_Pa_range'][0]:.1f}-"
               f"{c['apparent_tau_y_Pa_range'][1]:.1f} Pa, corrections {c['wall_corrections_range'][0]:.0f}-"
-              f"{c['wall_corrections_range'][1]:.0f}, at rest at {c['t_s_range'][0]:.1f}-{c['t_s_range'][1]:.1f} s")
+              f"{c['wall_corrections_range'][1]:.0f}, at rest at {c['t_s_range'][0]:.1f}-{c['t_s_range'][1]:.1f} s; "
+              f"static layer: H1 {c['static']['H1_mm']:.1f} mm, H2 {c['static']['H2_mm']:.1f} mm, PL {c['static']['PL']:.3f} "
+              f"(bar step {c['static']['bar_step_mm']:.2f} mm)")
     # lbox.json / lbox.png for the default (lbox_coarse at its dx); lbox_<config>[_<dx>mm] otherwise
     name = "lbox" + ("" if args.config == "lbox_coarse" else f"_{args.config}") + (f"_{1e3 * args.dx:g}mm" if args.dx else "")
     png = plot(runs, RESULTS / f"{name}.png")
