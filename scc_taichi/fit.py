@@ -17,9 +17,9 @@ the predicted PL, T200, T400).
 Each measure is a smoothing thin-plate spline (scipy.interpolate.RBFInterpolator) over the
 parameters in coordinates scaled to [0, 1] (logarithmic for a parameter whose values are all
 positive), from the points that finished (status rest or t_end); its smoothing is the one that
-predicts each run best from the others (leave-one-out), and that rms residual s_k is the runs'
-scatter about the trend (at 6 mm the slump flow's SF scatters by some 40 mm from mix to mix:
-docs/sweeps.md). The misfit chi2(theta) = sum_k (f_k(theta) - m_k)^2 / (sigma_k^2 + s_k^2) is
+predicts each mix best from the others (leave-one-out), and that rms residual s_k is the mixes'
+scatter about the trend (the runs of one mix, a sweep's repeats, enter as their mean; at 6 mm the
+slump flow's SF scatters by some 40 mm from mix to mix: docs/sweeps.md). The misfit chi2(theta) = sum_k (f_k(theta) - m_k)^2 / (sigma_k^2 + s_k^2) is
 minimised (L-BFGS-B, from the best node of a dense grid) inside the box the sweep spans; the
 confidence region is chi2 - chi2_min <= the chi-square quantile of 2 degrees of freedom at 68.3 %
 (2.30).
@@ -104,12 +104,18 @@ def smoothed(u: np.ndarray, y: np.ndarray):
     best = None
     for s in SMOOTHING:
         res = []
-        for i in range(len(y)):
-            keep = np.arange(len(y)) != i
-            res.append(RBFInterpolator(u[keep], y[keep], kernel="thin_plate_spline", smoothing=s)(u[i:i + 1])[0] - y[i])
+        try:
+            for i in range(len(y)):
+                keep = np.arange(len(y)) != i
+                res.append(RBFInterpolator(u[keep], y[keep], kernel="thin_plate_spline", smoothing=s)(u[i:i + 1])[0]
+                           - y[i])
+        except np.linalg.LinAlgError:  # a leave-one-out subset on a line: no spline through it
+            continue
         rms = float(np.sqrt(np.mean(np.square(res))))
         if best is None or rms < best[1] * (1 - 1e-6):
             best = (s, rms)
+    if best is None:
+        raise ConfigError("--fit: the sweep's points leave no smooth fit of a measure (too few, or on a line)")
     return RBFInterpolator(u, y, kernel="thin_plate_spline", smoothing=best[0]), best[1]
 
 
@@ -121,10 +127,19 @@ class Surrogate:
 
     def __init__(self, rows: list[dict], params: tuple, keys):
         self.params = params
+        for p in params:
+            if not any(p in r for r in rows):
+                raise ConfigError(f"--fit: the sweep's results have no column {p}; sweep it (fit.parameters)")
         ok = [r for r in rows if r.get("status") in sweep.FINISHED
               and all(isinstance(r.get(p), float | int) for p in params)]
         if not ok:
             raise ConfigError("--fit: the sweep has no finished point")
+        # any other swept config key (section.key columns) must hold one value: the fit would average over it
+        for c in sorted({c for r in ok for c in r if c.count(".") == 1 and c not in (*params, sweep.REPEAT_KEY)}):
+            vals = {json.dumps(r.get(c)) for r in ok}
+            if len(vals) > 1:
+                raise ConfigError(f"--fit: the sweep also varies {c} ({', '.join(sorted(vals))}); fit over a sweep of "
+                                  f"{params[0]} and {params[1]} (and repeats) alone")
         theta = np.array([[r[p] for p in params] for r in ok], float)
         self.log = [bool(np.all(theta[:, j] > 0)) for j in range(2)]
         self.span = theta.min(axis=0), theta.max(axis=0)  # the models' [0, 1] coordinates
@@ -138,7 +153,11 @@ class Surrogate:
                     groups.setdefault(tuple(t), []).append(float(r[k]))
             if len(groups) < 4:
                 raise ConfigError(f"--fit: the sweep gives {k} at {len(groups)} points; it needs 4 or more")
-            self.nodes[k] = np.array(list(groups), float)
+            nodes = np.array(list(groups), float)
+            if np.linalg.matrix_rank(nodes - nodes.mean(axis=0)) < 2:
+                raise ConfigError(f"--fit: the sweep gives {k} only along a line of ({_short(params[0])}, "
+                                  f"{_short(params[1])}); it must vary both where {k} is given")
+            self.nodes[k] = nodes
             self.data[k] = np.array([np.mean(v) for v in groups.values()])
             # the pooled standard deviation of one run about its mix's mean (None without repeats)
             dof = sum(len(v) - 1 for v in groups.values())
@@ -148,6 +167,9 @@ class Surrogate:
         # the fit's box: where every measure has points around it (the intersection of their spans)
         self.lo = np.max([t.min(axis=0) for t in self.nodes.values()], axis=0)
         self.hi = np.min([t.max(axis=0) for t in self.nodes.values()], axis=0)
+        if np.any(self.hi <= self.lo):
+            raise ConfigError(f"--fit: the measures {', '.join(keys)} are given over ranges of the parameters that do "
+                              "not overlap; sweep them over the same mixes")
 
     def scale(self, theta, lo, hi):
         """Parameters -> [0, 1] coordinates of the box [lo, hi] (log where all values are positive)."""
@@ -225,7 +247,9 @@ def fit(rows: list[dict], measured: Measured) -> Fit:
     bound = float(chi2.ppf(LEVEL, df=2))
     theta = surr.unscale(U)
     inside = c - chi2_min <= bound
-    intervals = [(float(theta[inside, j].min()), float(theta[inside, j].max())) for j in range(2)]
+    # the region's extent on the dense grid, and the best mix (a region narrower than a grid cell holds no node)
+    intervals = [(float(min(best[j], theta[inside, j].min(initial=np.inf))),
+                  float(max(best[j], theta[inside, j].max(initial=-np.inf)))) for j in range(2)]
     predicted = {k: float(surr(k, best[None])[0]) for k in measured.values}
     result = Fit(best, chi2_min, predicted, intervals, theta.reshape(GRID, GRID, 2), c.reshape(GRID, GRID), bound,
                  surr, sigma)
@@ -245,13 +269,17 @@ def _warnings(surr, measured, res, u_best, U, inside) -> list[str]:
                        f"the runs' scatter {surr.scatter[k]:.3g} included): it hardly constrains the fit")
     for j, p in enumerate(surr.params):
         uj = U[inside, j]
-        if uj.max() - uj.min() >= 0.5:
+        if uj.size and uj.max() - uj.min() >= 0.5:
             lo, hi = res.intervals[j]
             out.append(f"{_short(p)} is not identifiable from these measures: its {LEVEL:.1%} region spans "
                        f"{lo:.3g}-{hi:.3g} {_unit(p)}, {100 * (uj.max() - uj.min()):.0f} % of the sweep")
         if min(u_best[j], 1 - u_best[j]) < 1e-3:
             out.append(f"the best {_short(p)} lies on the sweep's edge ({res.best[j]:.3g} {_unit(p)}): the mix may "
                        "lie outside it; widen the sweep")
+        elif uj.size and (uj.min() <= 0.0 or uj.max() >= 1.0):
+            lo, hi = res.intervals[j]
+            out.append(f"the {LEVEL:.1%} region of {_short(p)} ({lo:.3g}-{hi:.3g} {_unit(p)}) is cut by the sweep's "
+                       "edge: the interval is wider than it says; widen the sweep")
     return out
 
 
@@ -368,9 +396,11 @@ def predict_lbox(measured: Measured, best, folder: Path, log) -> dict:
     log(f"fit: running the L-box ({measured.lbox}) for the fitted mix ...")
     row = sweep.run_point(point)
     pl = row.get("passing_ratio_PL")
-    bars = raw.get("scene", {}).get("bars", 0)
+    bars = config.from_dict(raw).scene.bars  # the scene's default where the config leaves it out
+    finished = row["status"] in sweep.FINISHED
     out = {"status": row["status"], "message": row.get("message", ""), "PL": pl, "T200_s": row.get("T200_s"),
-           "T400_s": row.get("T400_s"), "bars": bars, "passing_class": report.passing_class(pl, bars),
+           "T400_s": row.get("T400_s"), "bars": bars,
+           "passing_class": report.passing_class(pl, bars) if finished else None,
            "run_dir": row.get("run_dir")}
     log(f"fit: L-box with {bars} bars: {row['status']}, PL = {pl if pl is None else round(pl, 3)}, "
         f"class {out['passing_class'] or 'none'}")

@@ -144,7 +144,12 @@ def load(path: str | Path) -> Sweep:
         if spec["key"] in seen:
             raise ConfigError(f"{where}.key: {spec['key']} is swept twice")
         seen.add(spec["key"])
-        axes.append((spec["key"], tuple(axis_values(where, spec))))
+        values = axis_values(where, spec)
+        if len({float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else json.dumps(v)
+                for v in values}) < len(values):
+            raise ConfigError(f"{where}: a value is given twice ({spec['key']}: {values}); allowed: distinct values "
+                              "(a mix run again is a repeat: sweep.repeats)")
+        axes.append((spec["key"], tuple(values)))
     repeats = raw.get("repeats", 1)
     if not isinstance(repeats, int) or isinstance(repeats, bool) or not 1 <= repeats <= 100:
         raise ConfigError(f"sweep.repeats: got {repeats!r}; allowed: an integer in [1, 100]")
@@ -181,9 +186,10 @@ def _die_with_parent():
         pass
 
 
-def _latest_summary(point_dir: Path) -> tuple[Path | None, dict | None]:
-    """The newest run folder under a point's folder that has a summary.json, and the summary."""
-    found = sorted(point_dir.glob("*/summary.json"))
+def _latest_summary(point_dir: Path, before=frozenset()) -> tuple[Path | None, dict | None]:
+    """The newest run folder under a point's folder that has a summary.json, and the summary; with
+    ``before`` (the run folders there before a run), only a folder that run made."""
+    found = sorted(f for f in point_dir.glob("*/summary.json") if f.parent not in before)
     if not found:
         return None, None
     return found[-1].parent, json.loads(found[-1].read_text())
@@ -212,13 +218,14 @@ def run_point(point: dict) -> dict:
     cmd += [a for s in sets for a in ("--set", s)]
     env = dict(os.environ, TI_NUM_THREADS=str(point["threads"]), MPLBACKEND="Agg",
                PYTHONPATH=os.pathsep.join([str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
+    before = frozenset(p for p in d.iterdir() if p.is_dir())
     t0 = time.perf_counter()
     with open(d / "log.txt", "w") as log:
         proc = subprocess.run(cmd, stdout=log, stderr=subprocess.PIPE, text=True, env=env,
                               preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         log.write(proc.stderr)
     wall = time.perf_counter() - t0
-    run_dir, summary = _latest_summary(d)
+    run_dir, summary = _latest_summary(d, before)  # not an earlier attempt's (a crash exits 1 as well)
     lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
     if proc.returncode == 2:
         msg = lines[-1].removeprefix("error: ") if lines else "refused"
@@ -499,17 +506,21 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
     out = []
     axes = sweep.mapped()
     repeats = dict(sweep.axes).get(REPEAT_KEY)
-    numeric = bool(axes) and all(all(isinstance(v, (int, float)) for v in vals) for _, vals in axes[:2])
+    line = len(axes) == 1 or min(len(v) for _, v in axes[:2]) < 2
+    # a line along the first axis with more than one value; else a map over the two leading axes
+    drawn = [next((a for a in axes if len(a[1]) > 1), axes[0])] if line else axes[:2]
+    numeric = all(all(isinstance(v, (int, float)) for v in vals) for _, vals in drawn)
     for key, (label, bounds) in MAPS.items():
         if not any(isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED for r in rows) or not numeric:
             continue
         fig, ax = figure((7, 5))
-        if len(axes) == 1 or min(len(v) for _, v in axes[:2]) < 2:
-            k0, v0 = axes[0]
+        if line:
+            (k0, v0), = drawn
             ys = {}
             for r in rows:
                 i = _index(v0, r.get(k0))
-                if i is not None and isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED:
+                if (i is not None and isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED
+                        and all(_index(v, r.get(k)) == 0 for k, v in axes if k != k0)):
                     ys.setdefault(i, []).append(r[key])
             pts = [(v0[i], float(np.mean(ys[i]))) for i in sorted(ys)]
             ax.plot(*zip(*pts), "o-", label=f"mean of {len(repeats)} realisations" if repeats else None)
@@ -545,7 +556,7 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
             ax.set_ylabel(_label(k1))
             _axis_scale(ax.xaxis, ax.set_xscale, v0)
             _axis_scale(ax.yaxis, ax.set_yscale, v1)
-            extra = ", ".join([f"{k} = {v[0]:g}" for k, v in axes[2:]]
+            extra = ", ".join([_values_text({k: v[0]}) for k, v in axes[2:]]
                               + ([f"mean of {len(repeats)} realisations"] if repeats else []))
             ax.set_title(label + (f" ({extra})" if extra else ""))
         out.append(save_figure(fig, folder / f"{key}.png"))
@@ -581,6 +592,7 @@ def run(sweep: Sweep, out_root: str | None = None, scheduler: str | None = None,
 
     def record(row):
         rows[row["point"]] = row
+        (folder / "points" / row["point"]).mkdir(parents=True, exist_ok=True)  # a task that failed before its run
         io.write_json(folder / "points" / row["point"] / "row.json", row)
         all_rows = table()
         io.write_csv(folder / "results.csv", all_rows, columns(sweep, all_rows))

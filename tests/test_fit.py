@@ -165,3 +165,29 @@ def test_repeats_enter_as_their_mean():
     plain = fit.Surrogate(rows, fit.PARAMETERS, ["SF_mm"])
     assert len(s.nodes["SF_mm"]) == 16 and np.allclose(s.data["SF_mm"], plain.data["SF_mm"])
     assert s.repeat_sd["SF_mm"] == pytest.approx(6.0) and plain.repeat_sd["SF_mm"] is None
+
+
+def test_a_sweep_that_varies_another_key_is_refused():
+    """The fit averages only over repeats: a sweep that also varies another key is refused, as is a
+    measure given only along a line of the parameters, or a parameter that is no column."""
+    rows, truth = _smooth_rows()
+    m = fit.Measured({"SF_mm": (truth["SF_mm"], 10.0)}, [])
+    two = [{**r, "scene.cone_wall": w, "SF_mm": r["SF_mm"] + (60.0 if w == "no_slip" else 0.0)}
+           for r in rows for w in ("free_slip", "no_slip")]
+    with pytest.raises(config.ConfigError, match="the sweep also varies scene.cone_wall"):
+        fit.fit(two, m)
+    line = [r for r in rows if r["material.yield_stress"] == 35.0] + [
+        {k: v for k, v in r.items() if k != "SF_mm"} for r in rows if r["material.yield_stress"] != 35.0]
+    with pytest.raises(config.ConfigError, match="only along a line"):
+        fit.fit(line, m)
+    with pytest.raises(config.ConfigError, match="no column material.cross_exponent"):
+        fit.fit(rows, fit.Measured({"SF_mm": (truth["SF_mm"], 10.0)}, [],
+                                   ("material.yield_stress", "material.cross_exponent")))
+
+
+def test_a_narrow_region_holds_the_best_mix():
+    """A measurement sigma far below the grid's spacing: the interval still holds the best mix."""
+    rows, truth = _smooth_rows()
+    res = fit.fit(rows, fit.Measured({"SF_mm": (truth["SF_mm"], 0.01), "T500_s": (truth["T500_s"], 1e-4)}, []))
+    for (lo, hi), b in zip(res.intervals, res.best):
+        assert lo <= b <= hi

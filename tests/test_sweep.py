@@ -296,3 +296,29 @@ def test_dead_worker_point_retried_once(tmp_path):
     folder, rows, complete = sweep.run(sw, str(tmp_path / "out"), workers=2, runner=_die_first_time, log=lines.append)
     assert complete and [r["status"] for r in rows] == ["rest", "rest"] and [r["attempts"] for r in rows] == [2, 2]
     assert sum("died; running it again" in ln for ln in lines) == 2
+
+
+def test_maps_with_a_string_axis_and_a_single_valued_axis(tmp_path):
+    """A third axis of strings is named in the map's title; a leading axis of one value gives a line
+    along the other axis, at the first value of the rest (not their mean)."""
+    sw = sweep.load(_write_sweep(tmp_path, [{"key": "material.yield_stress", "values": [30.0, 60.0]},
+                                            {"key": "material.plastic_viscosity", "values": [20.0, 60.0]},
+                                            {"key": "scene.cone_wall", "values": ["free_slip", "no_slip"]}]))
+    rows = [{"point": p["id"], **p["values"], "status": "rest",
+             "SF_mm": 700.0 - p["values"]["material.yield_stress"] + (60.0 if p["values"]["scene.cone_wall"] == "no_slip" else 0)}
+            for p in sw.points()]
+    assert {m.name for m in sweep.write_maps(sw, rows, tmp_path / "maps")} == {"SF_mm.png"}
+    assert sweep.grid(sw, rows, "SF_mm").tolist() == [[670.0, 670.0], [640.0, 640.0]]  # free_slip only
+    one = sweep.load(_write_sweep(tmp_path, [{"key": "material.yield_stress", "values": [50.0]},
+                                             {"key": "material.plastic_viscosity", "values": [20.0, 50.0, 100.0]},
+                                             {"key": "scene.cone_wall", "values": ["free_slip", "no_slip"]}]))
+    rows = [{"point": p["id"], **p["values"], "status": "rest", "SF_mm": 600.0 + p["values"]["material.plastic_viscosity"]}
+            for p in one.points()]
+    assert [m.name for m in sweep.write_maps(one, rows, tmp_path / "maps1")] == ["SF_mm.png"]
+
+
+def test_a_value_given_twice_is_refused(tmp_path):
+    for axis in ({"key": "material.yield_stress", "values": [50, 50.0]},
+                 {"key": "material.yield_stress", "start": 50, "stop": 50, "num": 2}):
+        with pytest.raises(config.ConfigError, match="a value is given twice"):
+            sweep.load(_write_sweep(tmp_path, [axis]))
