@@ -45,6 +45,7 @@ MEASURES = ("SF_mm", "T500_s", "slump_flow_class", "viscosity_class", "final_spr
 # settings of a sweep's runs that change how they run, not what they compute
 EXECUTION = (
     "run.render=false", "run.gif=false", "run.vtk_interval=0", "run.progress_interval=0", "run.checkpoint_interval=0")
+EXECUTION_KEYS = (*(e.split("=")[0] for e in EXECUTION), "run.threads")  # not an axis: the sweep sets them
 
 
 @dataclass(frozen=True)
@@ -143,6 +144,9 @@ def load(path: str | Path) -> Sweep:
         _check_key(where, spec.get("key"), base)
         if spec["key"] in seen:
             raise ConfigError(f"{where}.key: {spec['key']} is swept twice")
+        if spec["key"] in EXECUTION_KEYS:
+            raise ConfigError(f"{where}.key: {spec['key']} is set by the sweep for every point (how a point runs, not "
+                              "what it computes); allowed: any other key")
         seen.add(spec["key"])
         values = axis_values(where, spec)
         if len({float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else json.dumps(v)
@@ -599,13 +603,16 @@ def run(sweep: Sweep, out_root: str | None = None, scheduler: str | None = None,
 
     complete = True
     if todo:
-        with Cluster(scheduler, workers) as cluster:
-            threads = threads or cluster.threads_per_point()
-            for p in todo:
-                p["threads"] = threads
-            log(f"sweep: {cluster.slots()} points at a time, {threads} Taichi thread(s) each"
-                + (f", on {scheduler}" if scheduler else ", on a LocalCluster"))
-            complete = run_points(todo, cluster, record, log, runner, progress_interval, done_before)
+        try:
+            with Cluster(scheduler, workers) as cluster:
+                threads = threads or cluster.threads_per_point()
+                for p in todo:
+                    p["threads"] = threads
+                log(f"sweep: {cluster.slots()} points at a time, {threads} Taichi thread(s) each"
+                    + (f", on {scheduler}" if scheduler else ", on a LocalCluster"))
+                complete = run_points(todo, cluster, record, log, runner, progress_interval, done_before)
+        except KeyboardInterrupt:  # Ctrl-C while the cluster starts or stops (run_points handles its own)
+            complete = False
     all_rows = table()
     io.write_csv(folder / "results.csv", all_rows, columns(sweep, all_rows))
     if len(sweep.axes):

@@ -56,6 +56,7 @@ BAD_AXES = [
     ([{"key": "material.yield_stress", "values": [1]}, {"key": "material.yield_stress", "values": [2]}],
      "swept twice"),
     ([], "sweep.axes: missing"),
+    ([{"key": "run.threads", "values": [1, 2]}], "run.threads is set by the sweep for every point"),
 ]
 
 
