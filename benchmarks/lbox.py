@@ -3,7 +3,7 @@ bars, each run in several rounding-level realisations, and the resting profiles 
 yield-stress layer.
 
     python -m benchmarks.lbox [--config lbox_coarse] [--repeats 3] [--workers 2] [--dx 0.004]
-    python -m benchmarks.lbox --from outputs/sweeps/lbox_coarse_bars_<stamp>   # tabulate a finished sweep
+    python -m benchmarks.lbox --from outputs/sweeps/lbox_coarse_bars_<stamp> [...]   # tabulate finished sweeps
     python -m benchmarks.lbox --config lbox --repeats 1                  # the 2 mm configs: lbox_lbox.json
 
 The cases are a sweep (scc_taichi.sweep: scene.bars = 0, 2, 3 and ``repeats`` realisations,
@@ -158,10 +158,12 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--dx", type=float, default=None)
-    ap.add_argument("--from", dest="folder", default=None, help="a finished sweep folder to tabulate")
+    ap.add_argument("--from", dest="folders", nargs="+", default=None,
+                    help="finished sweep folders to tabulate together (e.g. more realisations of the same cases)")
     args = ap.parse_args(argv)
-    folder = Path(args.folder) if args.folder else run_sweep(args.config, args.repeats, args.workers, args.dx)
-    runs = runs_of(folder)
+    folders = [Path(f) for f in args.folders] if args.folders else [run_sweep(args.config, args.repeats, args.workers,
+                                                                               args.dx)]
+    runs = sorted((r for f in folders for r in runs_of(f)), key=lambda r: (BARS.index(r["bars"]), r["realisation"]))
     per_case = cases(runs)
     cols = ["bars", "realisation", "status", "t_s", "steps", "wall_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s",
             "apparent_tau_y_Pa", "wall_corrections"]
@@ -176,7 +178,7 @@ def main(argv=None):
     # lbox.json / lbox.png for the default (lbox_coarse at its dx); lbox_<config>[_<dx>mm] otherwise
     name = "lbox" + ("" if args.config == "lbox_coarse" else f"_{args.config}") + (f"_{1e3 * args.dx:g}mm" if args.dx else "")
     png = plot(runs, RESULTS / f"{name}.png")
-    print(f"written: {write(name, {'machine': machine(), 'sweep': str(folder), 'cases': per_case, 'runs': runs})}, {png}")
+    print(f"written: {write(name, {'machine': machine(), 'sweeps': [str(f) for f in folders], 'cases': per_case, 'runs': runs})}, {png}")
 
 
 if __name__ == "__main__":
