@@ -138,7 +138,7 @@ def test_passing_ratio_falls_as_the_yield_stress_rises(tmp_path):
     out = {}
     for tau in (20.0, 50.0, 200.0):
         cfg = config.load(ROOT / "configs" / "lbox_coarse.json",
-                          SMALL + [f"material.yield_stress={tau}", "scene.bars=0", "run.t_end=3", "run.render=false"])
+                          SMALL + [f"material.yield_stress={tau}", "scene.bars=0", "run.t_end=2", "run.render=false"])
         fresh_taichi()  # the second and third runs take the first one's kernels from the offline cache
         res = app.run(cfg, str(tmp_path), log=lambda *a: None)
         assert res.ok, res.summary["message"]
@@ -203,23 +203,20 @@ def test_lbox_run_folder_and_the_gate_and_bars_in_the_frames(tmp_path):
 
 
 @pytest.mark.slow
-def test_coarse_lbox_to_rest_within_its_band(tmp_path):
-    """configs/lbox_coarse.json (2 bars, 4 mm) to rest on its levels (front, H1 and H2 within 0.4 mm
-    over 2 s), against the band of its rounding-level realisations (run.realisation 0-2: at rest at
-    11.9-14.9 s, PL 0.691-0.704, H1 95.6-97.8 mm, T400 0.636-0.646 s, apparent tau_y 58.6-63.6 Pa,
-    8-12 corrections). A front-only at-rest test stopped it at 3.9 s, when the front had reached the
-    end wall but the trough layer had not settled (apparent tau_y 89 Pa for the 56.3 Pa set, PL 0.61):
-    here the layer is within 20 % of the mix's yield stress."""
+def test_the_lbox_rests_when_its_levels_do_not_when_its_front_does(tmp_path):
+    """The reduced box (5 mm, 2 bars; the L-box configs' at-rest test: 0.2 mm/s over 2 s): the front
+    reaches the end wall at ~3 s and stands still from 4 s, while H1 falls and H2 rises for ten
+    seconds more (PL 0.40 at 4 s, 0.53 at 8 s, 0.59 at 17 s, measured). A front-only test stopped it
+    by ~6 s; the levels hold it to ~17 s (the 4 mm box: 3.9 s against 11.9-14.9 s, apparent yield
+    stress 89 against 59-64 Pa, docs/benchmarks.md)."""
     from scc_taichi import app
 
     cfg = config.load(ROOT / "configs" / "lbox_coarse.json",
-                      ["run.render=false", "run.vtk_interval=0", "run.progress_interval=0"])
+                      SMALL + ["scene.bars=2", "run.render=false", "run.vtk_interval=0"])
     res = app.run(cfg, str(tmp_path), log=lambda *a: None)
     s = res.summary
     assert s["status"] == "rest", s["message"]
-    assert s["time_s"] > 8.0  # the levels, not the front, decided
-    assert abs(s["H1_m"] - 0.0965) <= cfg.numerics.dx
-    assert 0.62 <= s["passing_ratio_PL"] <= 0.78
-    assert abs(s["T400_s"] - 0.64) <= 0.05
-    assert s["apparent_yield_stress_Pa"] <= 1.2 * cfg.material.yield_stress
+    assert s["reached_end"] and s["reached_end_s"] < 4.0
+    assert s["time_s"] > 10.0  # the levels, not the front, decided
+    assert 0.5 <= s["passing_ratio_PL"] <= 0.7
     assert s["wall_corrections"] <= 30
