@@ -526,7 +526,7 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
                 if (i is not None and isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED
                         and all(_index(v, r.get(k)) == 0 for k, v in axes if k != k0)):
                     ys.setdefault(i, []).append(r[key])
-            pts = [(v0[i], float(np.mean(ys[i]))) for i in sorted(ys)]
+            pts = sorted((v0[i], float(np.mean(ys[i]))) for i in ys)  # along the axis, in any order given
             ax.plot(*zip(*pts), "o-", label=f"mean of {len(repeats)} realisations" if repeats else None)
             if repeats:
                 ax.plot([v0[i] for i in sorted(ys) for _ in ys[i]], [y for i in sorted(ys) for y in ys[i]], "k.",
@@ -540,7 +540,9 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
             _axis_scale(ax.xaxis, ax.set_xscale, v0)
         else:
             (k0, v0), (k1, v1) = axes[:2]
-            z = grid(sweep, rows, key)
+            o0, o1 = np.argsort(v0), np.argsort(v1)  # values in any order: the contours want them sorted
+            z = grid(sweep, rows, key)[o0][:, o1]
+            v0, v1 = [v0[i] for i in o0], [v1[i] for i in o1]
             X, Y = np.meshgrid(v0, v1, indexing="ij")
             zm = np.ma.masked_invalid(z)
             if zm.count() >= 4 and np.nanmax(z) > np.nanmin(z):

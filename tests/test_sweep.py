@@ -323,3 +323,14 @@ def test_a_value_given_twice_is_refused(tmp_path):
                  {"key": "material.yield_stress", "start": 50, "stop": 50, "num": 2}):
         with pytest.raises(config.ConfigError, match="a value is given twice"):
             sweep.load(_write_sweep(tmp_path, [axis]))
+
+
+def test_a_map_over_values_in_any_order(tmp_path):
+    """Axis values given out of order: grid() keeps the axes' order, the map sorts them (a contour
+    over unsorted nodes folds)."""
+    sw = sweep.load(_write_sweep(tmp_path, [{"key": "material.yield_stress", "values": [90.0, 30.0, 60.0]},
+                                            {"key": "material.plastic_viscosity", "values": [60.0, 20.0]}]))
+    rows = [{"point": p["id"], **p["values"], "status": "rest", "SF_mm": 800.0 - 3 * p["values"]["material.yield_stress"]}
+            for p in sw.points()]
+    assert sweep.grid(sw, rows, "SF_mm")[:, 0].tolist() == [530.0, 710.0, 620.0]
+    assert [m.name for m in sweep.write_maps(sw, rows, tmp_path / "maps")] == ["SF_mm.png"]
