@@ -212,7 +212,7 @@ class _Run:
         self.next_sample = sim.t + self.sample_dt
         if len(self.rows) % 200 == 0:  # a long run's time series is readable while it runs
             io.write_csv(self.run_dir / "timeseries.csv", self.rows, self.mets.columns)
-        f = self.mets.rest_levels(snap["x"])
+        f = self.mets.rest_levels(snap["x"], row)
         if f is not None:
             self.fronts.append((sim.t, f))
         if need_frame:

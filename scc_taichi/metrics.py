@@ -47,9 +47,10 @@ class Metrics:
         """The scene's front [m] (None: the scene has none)."""
         return None
 
-    def rest_levels(self, x: np.ndarray) -> tuple | None:
-        """The quantities [m] whose rates decide 'at rest' (method.md eq. (47)): the front (None: the
-        speed alone decides)."""
+    def rest_levels(self, x: np.ndarray, row: dict) -> tuple | None:
+        """The quantities [m] whose rates decide 'at rest' (method.md eq. (47)) at the state whose
+        positions are ``x`` and whose :meth:`sample` is ``row``: the front (None: the speed alone
+        decides)."""
         f = self.front(x)
         return None if f is None else (f,)
 

@@ -411,9 +411,8 @@ def columns(sweep: Sweep, rows: list[dict]) -> list[str]:
     run's steps and wall time, the point's wall time (process start and compile included), attempts,
     the message and the run folder."""
     have = {k for r in rows for k, v in r.items() if v is not None}
-    measures = [k for k in MEASURES if k in have and k not in ("wall_corrections", "steps", "wall_time_s")]
-    return (["point", *(k for k, _ in sweep.axes), "status", *measures,
-             *(["wall_corrections"] if "wall_corrections" in have else []), "steps", "wall_time_s", "point_wall_s",
+    measures = [k for k in MEASURES if k in have and k not in ("steps", "wall_time_s")]
+    return (["point", *(k for k, _ in sweep.axes), "status", *measures, "steps", "wall_time_s", "point_wall_s",
              "attempts", "message", "run_dir"])
 
 
@@ -478,18 +477,27 @@ def grid(sweep: Sweep, rows: list[dict], key: str):
     no point finished, status rest or t_end, with a value): the mean over the repeats (the axis
     run.realisation) that finished, at the first value of any other further axis."""
     axes = sweep.mapped()
-    (k0, v0), (k1, v1) = axes[:2]
-    total, count = np.zeros((len(v0), len(v1))), np.zeros((len(v0), len(v1)))
+    (_, v0), (_, v1) = axes[:2]
+    z = np.full((len(v0), len(v1)), np.nan)
+    for (i, j), ys in _cells(axes, axes[:2], rows, key).items():
+        z[i, j] = np.mean(ys)
+    return z
+
+
+def _cells(axes, drawn, rows, key) -> dict[tuple, list]:
+    """The finished rows' values of ``key`` by their indices along the ``drawn`` axes, the rows at the
+    first value of every other axis of ``axes`` (the repeats' axis is not among them: its runs share a
+    cell)."""
+    out: dict[tuple, list] = {}
     for r in rows:
-        if (any(_index(v, r.get(k)) != 0 for k, v in axes[2:])
-                or not isinstance(r.get(key), (int, float)) or r.get("status") not in FINISHED):
+        if not isinstance(r.get(key), (int, float)) or r.get("status") not in FINISHED:
             continue
-        i, j = _index(v0, r.get(k0)), _index(v1, r.get(k1))
-        if i is not None and j is not None:
-            total[i, j] += r[key]
-            count[i, j] += 1
-    with np.errstate(invalid="ignore"):
-        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        if any(_index(v, r.get(k)) != 0 for k, v in axes if (k, v) not in drawn):
+            continue
+        idx = tuple(_index(v, r.get(k)) for k, v in drawn)
+        if None not in idx:
+            out.setdefault(idx, []).append(r[key])
+    return out
 
 
 def _index(values, v) -> int | None:
@@ -520,12 +528,7 @@ def write_maps(sweep: Sweep, rows: list[dict], folder: Path) -> list[Path]:
         fig, ax = figure((7, 5))
         if line:
             (k0, v0), = drawn
-            ys = {}
-            for r in rows:
-                i = _index(v0, r.get(k0))
-                if (i is not None and isinstance(r.get(key), (int, float)) and r.get("status") in FINISHED
-                        and all(_index(v, r.get(k)) == 0 for k, v in axes if k != k0)):
-                    ys.setdefault(i, []).append(r[key])
+            ys = {i: v for (i,), v in _cells(axes, drawn, rows, key).items()}
             pts = sorted((v0[i], float(np.mean(ys[i]))) for i in ys)  # along the axis, in any order given
             ax.plot(*zip(*pts), "o-", label=f"mean of {len(repeats)} realisations" if repeats else None)
             if repeats:

@@ -157,12 +157,17 @@ def test_at_rest_needs_the_front_still_over_the_whole_window():
 
 
 def test_the_lbox_rests_on_its_levels():
-    """The L-box's rest levels are the front and both depths, H1 and H2 (method.md eq. (47))."""
+    """The L-box's rest levels are the front and both depths, H1 and H2, of the sample just taken
+    (method.md eq. (47)); the slump's is its front alone."""
     from scc_taichi import config, scenes
     from scc_taichi.scenes.lbox import LBoxMetrics
+    from scc_taichi.scenes.slump import SlumpMetrics
 
     cfg = config.load(ROOT / "configs" / "lbox_coarse.json")
     scene = scenes.build(cfg)
-    m = LBoxMetrics(cfg, scene, None)
-    lv = m.rest_levels(scene.fluid)
-    assert len(lv) == 3 and lv[0] == m.front(scene.fluid) and lv[1:] == m.heights(scene.fluid)
+    row = {"front": 0.61, "H1": 0.097, "H2": 0.066, "PL": 0.68}
+    assert LBoxMetrics(cfg, scene, None).rest_levels(scene.fluid, row) == (0.61, 0.097, 0.066)
+    cfg = config.load(ROOT / "configs" / "slump_coarse.json")
+    scene = scenes.build(cfg)
+    m = SlumpMetrics(cfg, scene, None)
+    assert m.rest_levels(scene.fluid, {}) == (m.front(scene.fluid),)

@@ -132,10 +132,10 @@ class LBoxMetrics(Metrics):
         lo, hi = contiguous_extent(x, self.dx, 4.0 * self.dx, centre=0.5 * self.gate_x)
         return max(0.0, hi - self.gate_x)
 
-    def rest_levels(self, x):
+    def rest_levels(self, x, row):
         """At rest (method.md eq. (47)): the front, H1 and H2 all still (the front stops at the end wall
-        while the levels go on settling)."""
-        return (self.front(x), *self.heights(x))
+        while the levels go on settling); the sample ``row`` has them."""
+        return row["front"], row["H1"], row["H2"]
 
     def heights(self, x):
         d = self.dx
