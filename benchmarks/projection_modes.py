@@ -1,6 +1,7 @@
 """Why a resting water column blows up: the spectrum of the projection, and the viscosity it takes.
 
-    python -m benchmarks.projection_modes      # writes benchmarks/results/projection_modes.json
+    python -m benchmarks.projection_modes        # writes benchmarks/results/projection_modes.json
+    python -m benchmarks.projection_modes sheet  # the thin sheet: benchmarks/results/projection_modes_sheet.json
 
 1. Operators. On the 4 mm water column at rest in its tank (25 x 25 particles, the lattice of
    t = 0), the solver's own neighbour table gives the three operators of the projection as
@@ -39,53 +40,72 @@ def _sim(material=None, numerics=None):
     return ISPH(cfg, scenes.build(cfg))
 
 
-def operators(sim, gradient: str):
-    """D [nf x 2nf], G [2nf x nf], A [nf x nf] and the free-surface mask at the current positions."""
+def operators(sim, gradient: str, window=None, blend: bool = False):
+    """D [nw x 2nw], G [2nw x nw], A [nw x nw] and the Dirichlet mask at the current positions, over
+    the fluid particles ``window`` (an index array; all of them by default; the pressure and velocity
+    of the particles outside it held at 0). blend: the rows of the solver's blended free surface
+    (method.md eq. (14): the diagonal shift theta / (1 - theta) sum w, Dirichlet from theta = 0.999)
+    instead of the flags' Dirichlet rows."""
     num = sim.cfg.numerics
     sim.bnd.set_time(sim.t)
     sim.bnd.build()
-    sim.nbrs.build(num.free_surface_div_r)
+    sim.nbrs.build(num.free_surface_div_r, num.free_surface_blend if blend else 0.0)
     st, nb = sim.state, sim.nbrs
     nf = st.n_fluid
     nn, nbr, gw, F = nb.nn.to_numpy(), nb.nbr.to_numpy(), nb.gw.to_numpy(), nb.F.to_numpy()
     Lc, src, Arule = nb.Lc.to_numpy(), st.src.to_numpy(), st.A.to_numpy()
     fs = st.fs.to_numpy().astype(bool)
+    theta = nb.theta.to_numpy()
     xs = st.x.to_numpy()
     V, rho, m = sim.V, sim.rho, sim.mass
-    D = np.zeros((nf, 2 * nf))
-    G = np.zeros((2 * nf, nf))
-    A = np.zeros((nf, nf))
-    Om = np.zeros((nf, nf))     # omega_ik of (22b), by source
-    OR = np.zeros((nf, 2))      # sum omega r_ij
-    SG = np.zeros((nf, 2))      # sum V G_ij
-    for i in range(nf):
-        gp = np.zeros((2, nf))
+    win = np.arange(nf) if window is None else np.asarray(window)
+    col = -np.ones(nf, int)
+    col[win] = np.arange(len(win))
+    nw = len(win)
+    D = np.zeros((nw, 2 * nw))
+    G = np.zeros((2 * nw, nw))
+    A = np.zeros((nw, nw))
+    Om = np.zeros((nw, nw))     # omega_ik of (22b), by source
+    OR = np.zeros((nw, 2))      # sum omega r_ij
+    SG = np.zeros((nw, 2))      # sum V G_ij
+    SO = np.zeros(nw)           # sum omega (the particles outside the window included)
+    fixed = fs[win].copy()
+    for a, i in enumerate(win):
+        gp = np.zeros((2, nw))
+        ws = 0.0
         for k in range(nn[i]):
             j = nbr[i, k]
-            s, g = src[j], gw[i, k]
+            g = gw[i, k]
+            b = col[src[j]]
             Aj = np.eye(2) if j < nf else Arule[j]
-            D[i, 2 * i:2 * i + 2] -= V * g            # div_i = -V sum (u_i - u_j) . gW_ij
-            D[i, 2 * s:2 * s + 2] += V * (g @ Aj)
+            D[a, 2 * a:2 * a + 2] -= V * g            # div_i = -V sum (u_i - u_j) . gW_ij
             w = -2.0 * m * F[i, k] / rho**2           # (A p)_i = sum w (p_i - p_j)
-            A[i, i] += w
-            A[i, s] -= w
+            A[a, a] += w
+            ws += w
             rij = xs[i] - xs[j]
             om = -rij @ g
-            Om[i, s] += om
-            OR[i] += om * rij
-            SG[i] += V * g
+            SO[a] += om
+            OR[a] += om * rij
+            SG[a] += V * g
             if gradient == "symmetric":
-                gp[:, s] += (m / rho**2) * g
-                gp[:, i] += (m / rho**2) * g
+                gp[:, a] += (m / rho**2) * g
             else:
-                gp[:, s] += (V / rho) * g
-                gp[:, i] -= (V / rho) * g
-        G[2 * i:2 * i + 2] = Lc[i] @ gp if gradient in ("corrected", "stabilised") else gp
+                gp[:, a] -= (V / rho) * g
+            if b < 0:
+                continue
+            D[a, 2 * b:2 * b + 2] += V * (g @ Aj)
+            A[a, b] -= w
+            Om[a, b] += om
+            gp[:, b] += (m / rho**2) * g if gradient == "symmetric" else (V / rho) * g
+        G[2 * a:2 * a + 2] = Lc[i] @ gp if gradient in ("corrected", "stabilised") else gp
+        if blend:
+            fixed[a] = theta[i] >= 0.999
+            if 0.0 < theta[i] < 0.999:
+                A[a, a] += theta[i] / (1.0 - theta[i]) * ws
     if gradient == "stabilised":  # (22b): + (2/rho) SG_i (q_i - qbar_i), qbar from the omega-weighted linear fit
-        so = Om.sum(axis=1)
-        Pi = Om / so[:, None] + rho * np.einsum("ia,iaj->ij", OR / so[:, None], G.reshape(nf, 2, nf))
-        G = G + (2.0 / rho) * (np.repeat(np.eye(nf), 2, axis=0) * SG.reshape(-1)[:, None]) @ (np.eye(nf) - Pi)
-    return D, G, A, fs
+        Pi = Om / SO[:, None] + rho * np.einsum("ia,iaj->ij", OR / SO[:, None], G.reshape(nw, 2, nw))
+        G = G + (2.0 / rho) * (np.repeat(np.eye(nw), 2, axis=0) * SG.reshape(-1)[:, None]) @ (np.eye(nw) - Pi)
+    return D, G, A, fixed
 
 
 def axisymmetric_operators(sim, gradient: str = "stabilised"):
@@ -212,7 +232,70 @@ def part3():
     return rows
 
 
+def growth(lam: float, incremental: bool = True) -> float:
+    """Growth per step of a mode of K with eigenvalue lam (method.md eq. (22c)): the paper's map
+    multiplies it by 1 - lam; the incremental step (26) is the map (u, s) -> (u', s') whose factor
+    is the larger root of mu^2 - 2 (1 - lam) mu + (1 - lam) = 0: sqrt(1 - lam) on [0, 1],
+    lam - 1 + sqrt(lam (lam - 1)) above 1 (past 1 at lam = 4/3), about 1 + sqrt(-lam) below 0."""
+    if not incremental:
+        return abs(1.0 - lam)
+    return float(np.abs(np.roots([1.0, -2.0 * (1.0 - lam), 1.0 - lam])).max())
+
+
+SHEET = {"dx": 0.002, "plastic_viscosity": 4.0, "yield_stress": 0.0, "floor_half_length": 1.0}
+
+
+def sheet(times=(0.7405, 0.752), half=0.04):
+    """The 4 Pa s liquid of the stability map's failing 2 mm cell (configs/slump.json, a 2 m floor),
+    spreading as a sheet a few particles thick: the solver's operators over the 8 cm of the sheet
+    where the incremental step blew up at t = 0.7553 s (the particles outside held at 0), with the
+    blended free-surface rows, at ``times``: the range of lambda and the growth per step of both
+    maps. Also the step run on to 0.78 s with the paper's map (the same state)."""
+    from scc_taichi import config, runtime, scenes
+    from scc_taichi.solver import ISPH, SolverError
+
+    runtime.init("cpu", "f32")
+    sets = [f"numerics.dx={SHEET['dx']}", f"material.plastic_viscosity={SHEET['plastic_viscosity']}",
+            f"material.yield_stress={SHEET['yield_stress']}", f"scene.floor_half_length={SHEET['floor_half_length']}"]
+    cfg = config.load("configs/slump.json", sets)
+    sim = ISPH(cfg, scenes.build(cfg))
+    rows = []
+    t0 = time.perf_counter()
+    for t in times:
+        while sim.t < t:
+            sim.step()
+        x = sim.state.x.to_numpy()[: sim.state.n_fluid]
+        xc = -0.432 if t > 0.745 else -0.42  # the sheet's crest moves out with the front
+        win = np.flatnonzero(np.abs(x[:, 0] - xc) < half)
+        D, G, A, fixed = operators(sim, "stabilised", win, blend=True)
+        r, v, I = spectrum(D, G, A, fixed)
+        xi = x[win][I]
+        lam, vec = np.linalg.eig(-np.linalg.solve(A[np.ix_(I, I)], D[I]) @ G[:, I])
+        top = np.argsort(-np.abs(vec[:, int(np.argmax(lam.real))]))[:4]
+        r.update(t_s=sim.t, window_x_m=[xc - half, xc + half], particles=len(win),
+                 modes_lambda_above_4_3=int((lam.real > 4.0 / 3.0).sum()),
+                 growth_from_lambda=max(growth(float(lam.real.max())), growth(float(lam.real.min()))),
+                 highest_lambda_mode_at_m=[[round(float(xi[k, 0]), 4), round(float(xi[k, 1]), 4)] for k in top],
+                 wall_s=time.perf_counter() - t0)
+        rows.append(r)
+    return rows
+
+
 def main(argv=None):
+    if argv and argv[0] == "sheet":
+        t0 = time.perf_counter()
+        rows = sheet()
+        print("thin sheet of the 4 Pa s liquid (2 mm slump, 2 m floor), the solver's operators over 8 cm of it")
+        print(table(rows, ["t_s", "particles", "lambda_min", "lambda_max", "modes_lambda_below_0",
+                           "modes_lambda_above_4_3", "growth_per_step_incremental", "growth_from_lambda",
+                           "growth_per_step_paper"]))
+        for r in rows:
+            print(f"  t = {r['t_s']:.4f} s: the highest-lambda mode's largest entries at (x, y) [m]",
+                  r["highest_lambda_mode_at_m"])
+        path = write("projection_modes_sheet", {"machine": machine(), "case": SHEET, "rows": rows,
+                                                "wall_s": time.perf_counter() - t0})
+        print(f"written: {path}")
+        return
     t0 = time.perf_counter()
     p1 = part1()
     print("1. projection spectrum at fixed positions (4 mm resting water column, 600 interior particles)")

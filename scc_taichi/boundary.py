@@ -129,6 +129,9 @@ class Boundary:
         self._load(sched, wr, cg, cr)
         self.n_circles = len(self.circles)
         self.near = ti.field(ti.i32, shape=(state.n_fluid, MAX_NEAR_WALLS))
+        # the walls an image was reflected across (-1: none; a bar's image and a ghost of a fluid
+        # particle), by slot: who may see it (NeighbourSearch, method.md eq. (15b))
+        self.img_w = ti.Vector.field(2, ti.i32, shape=state.n_total)
         self.n_near_over = ti.field(ti.i32, shape=())
         self.n_clamped = ti.field(ti.i32, shape=())  # particles keep_out moved out to d_min (summed)
         self.set_time(0.0)
@@ -212,10 +215,11 @@ class Boundary:
         return self.g.dot(n) * n
 
     @ti.func
-    def add_image(self, x_img, src, A, beta, gn, vol):
+    def add_image(self, x_img, src, A, beta, gn, vol, w1, w2):
         k = ti.atomic_add(self.st.n_img[None], 1)
         if k < self.st.image_capacity:
             s = self.st.n_fluid + k
+            self.img_w[s] = ti.Vector([w1, w2])
             self.st.x[s] = x_img
             self.st.src[s] = src
             self.st.A[s] = A
@@ -264,7 +268,7 @@ class Boundary:
                 w = self.near[i, q]
                 self.hits[w] += 1
                 A, beta = self.rule(w)
-                self.add_image(self.reflect(x, w), i, A, beta, self.g_normal(w), 1.0)
+                self.add_image(self.reflect(x, w), i, A, beta, self.g_normal(w), 1.0, w, -1)
             for q1 in range(cnt):
                 for q2 in range(q1 + 1, cnt):
                     w1, w2 = self.near[i, q1], self.near[i, q2]
@@ -286,7 +290,7 @@ class Boundary:
                         A = -ti.Matrix.identity(float, 2)
                         beta = 0.5 * (b1 + b2)
                     gn = self.g_normal(w1) + self.g_normal(w2)
-                    self.add_image(self.reflect(self.reflect(x, w1), w2), i, A, beta, gn, 1.0)
+                    self.add_image(self.reflect(self.reflect(x, w1), w2), i, A, beta, gn, 1.0, w1, w2)
             for c in range(self.n_circles):
                 # a bar: the image lies on the same ray, as far inside the surface as x is outside
                 rc = x - self.cc[c]
@@ -297,7 +301,7 @@ class Boundary:
                     A = self.rule_matrix(self.crule[c], n)
                     # the reflection r -> 2a - r squeezes arcs by (a - d)/(a + d): so is the volume
                     self.add_image(x - 2.0 * d * n, i, A, ti.Vector([0.0, 0.0]), self.g.dot(n) * n,
-                                   (self.ca[c] - d) / (self.ca[c] + d))
+                                   (self.ca[c] - d) / (self.ca[c] + d), -1, -1)
         self.st.n_mirror[None] = ti.min(self.st.n_img[None], self.st.image_capacity)
 
     @ti.kernel
@@ -319,6 +323,7 @@ class Boundary:
                     d = ti.Vector([0.0, 0.0])
                     d[self.pax] = shift
                     self.st.x[s] = x + d
+                    self.img_w[s] = ti.Vector([-1, -1])  # (the walls of a periodic scene lie along it)
                     self.st.src[s] = self.st.src[j]
                     self.st.A[s] = self.st.A[j]
                     self.st.beta[s] = self.st.beta[j]

@@ -59,6 +59,70 @@ class NeighbourSearch:
         self.overflow = ti.field(ti.i32, shape=())
         self.outside = ti.field(ti.i32, shape=())
         self.max_nn = ti.field(ti.i32, shape=())
+        self.bnd, self.has_walls = None, False  # the walls and bars that hide pairs (see_walls)
+
+    def see_walls(self, bnd):
+        """Pairs across a wall or bar of ``bnd`` are left out of the table (method.md eq. (15b)):
+        call before the first build."""
+        if bnd.n_walls > 31 or bnd.n_circles > 31:
+            raise ValueError("at most 31 walls and 31 bars (a bit each in a 32-bit mask)")
+        self.bnd, self.has_walls = bnd, True
+
+    # ------------------------------------------------------------------ who sees whom
+    @ti.func
+    def near_mask(self, xi):
+        """(walls, bars) as bit masks: bit w for each wall segment closer to xi than the largest
+        support, bit c for each bar within a support of its surface; only these can hide a pair of i's."""
+        mw = 0
+        mc = 0
+        if ti.static(self.has_walls):
+            b = self.bnd
+            for w in range(b.n_walls):
+                if b.active[w]:
+                    a, ab = b.wa[w], b.wb[w] - b.wa[w]
+                    s = ti.min(ti.max((xi - a).dot(ab) / ab.norm_sqr(), 0.0), 1.0)
+                    if (xi - a - s * ab).norm_sqr() < self.cell * self.cell:
+                        mw |= 1 << w
+            for c in range(b.n_circles):
+                if (xi - b.cc[c]).norm() < self.cell + b.ca[c]:
+                    mc |= 1 << c
+        return mw, mc
+
+    @ti.func
+    def visible(self, i, xi, j, xj, mw, mc):
+        """Whether slot j is a neighbour of fluid particle i at all (method.md eq. (15b)): an
+        image only for the particles on its source's side of the wall(s) it was reflected across
+        (not for those beyond the wall, where it lies), a fluid particle only if the segment to
+        it crosses no wall of mask mw and passes through no bar of mask mc."""
+        ok = True
+        if ti.static(self.has_walls):
+            b = self.bnd
+            if j >= self.st.n_fluid:
+                wv = b.img_w[j]
+                xs = self.st.x[self.st.src[j]]
+                for q in ti.static(range(2)):
+                    w = wv[q]
+                    if w >= 0:
+                        nrm = b.normal(w)
+                        if (xi - b.wa[w]).dot(nrm) * (xs - b.wa[w]).dot(nrm) <= 0.0:
+                            ok = False
+            elif mw != 0 or mc != 0:
+                d = xj - xi
+                for w in range(b.n_walls):
+                    if (mw >> w) & 1:
+                        a, ab = b.wa[w], b.wb[w] - b.wa[w]
+                        c1 = ab[0] * (xi - a)[1] - ab[1] * (xi - a)[0]
+                        c2 = ab[0] * (xj - a)[1] - ab[1] * (xj - a)[0]
+                        c3 = d[0] * (a - xi)[1] - d[1] * (a - xi)[0]
+                        c4 = d[0] * (b.wb[w] - xi)[1] - d[1] * (b.wb[w] - xi)[0]
+                        if c1 * c2 < 0.0 and c3 * c4 < 0.0:
+                            ok = False
+                for c in range(b.n_circles):
+                    if (mc >> c) & 1:
+                        s = ti.min(ti.max((b.cc[c] - xi).dot(d) / d.norm_sqr(), 0.0), 1.0)
+                        if (xi + s * d - b.cc[c]).norm_sqr() < b.ca[c] * b.ca[c]:
+                            ok = False
+        return ok
 
     # ------------------------------------------------------------------ grid
     @ti.func
@@ -78,7 +142,11 @@ class NeighbourSearch:
         for i in range(n):
             cx, cy = self.cell_xy(self.st.x[i])
             if cx < 0 or cy < 0 or cx >= self.nx or cy >= self.ny:
-                ti.atomic_add(self.outside[None], 1)
+                # a fluid particle off the grid stops the step; an image off it (a lifted cone's
+                # side reaching above the domain mirrors a particle beyond the top) goes to the edge
+                # cell, where every particle within a support of it still finds it
+                if i < self.st.n_fluid:
+                    ti.atomic_add(self.outside[None], 1)
                 cx = ti.max(0, ti.min(cx, self.nx - 1))
                 cy = ti.max(0, ti.min(cy, self.ny - 1))
             c = cy * self.nx + cx
@@ -113,6 +181,7 @@ class NeighbourSearch:
         """Neighbours of i (itself not counted) closer than R."""
         xi = self.st.x[i]
         cx, cy = self.cell_xy(xi)
+        mw, mc = self.near_mask(xi)
         cnt = 0
         for dj in range(-1, 2):
             ccy = cy + dj
@@ -120,7 +189,8 @@ class NeighbourSearch:
                 s0, s1 = self.row_range(cx, ccy)
                 for s in range(s0, s1):
                     if (xi - self.xs[s]).norm_sqr() < R * R:
-                        cnt += 1
+                        if self.visible(i, xi, self.sorted[s], self.xs[s], mw, mc):
+                            cnt += 1
         return cnt - 1  # i's own slot is in the range
 
     @ti.kernel
@@ -153,6 +223,7 @@ class NeighbourSearch:
             li = self.st.lev[i]
             hi_ = self.tab.h_tab[li]
             cx, cy = self.cell_xy(xi)
+            mw, mc = self.near_mask(xi)
             k = 0
             for dj in range(-1, 2):
                 ccy = cy + dj
@@ -166,7 +237,7 @@ class NeighbourSearch:
                             lj = self.st.lev[j]
                             hj = self.tab.h_tab[lj]
                             R = self.tab.support * ti.max(hi_, hj)
-                            if r2 < R * R:
+                            if r2 < R * R and self.visible(i, xi, j, self.xs[s], mw, mc):
                                 if k < self.width:
                                     r = ti.sqrt(r2)
                                     dw = self.tab.dwdr(li, r)

@@ -133,3 +133,92 @@ def test_blended_surface_weight_follows_a_particle_into_the_scan_cone():
     assert np.abs(np.diff(flags)).max() == 1           # the flag jumps ...
     assert np.abs(np.diff(thetas)).max() < 0.2         # ... theta does not (0.04 dx per step)
     assert (np.diff(thetas) <= 1e-6).all()             # and falls steadily as the visitor comes in
+
+
+def _thin_wall_table(x, walls, circles=()):
+    """The neighbour table of particles ``x`` beside thin walls (and bars), their images included."""
+    from scc_taichi.boundary import Boundary
+
+    dx = 0.01
+    x = np.asarray(x, np.float32)
+    st = ParticleState(len(x), 4096)
+    st.load(x)
+    tab = K.KernelTable("quintic", 1.2 * dx, 1.2 * dx)
+    nb = NeighbourSearch(st, tab, (-0.5, 0.5, -0.5, 0.5), 200, 1, False, dx * dx)
+    bnd = Boundary(st, walls, tab.support * tab.h_max, "no_slip", 1000.0, (0.0, -9.81), circles=circles)
+    nb.see_walls(bnd)
+    bnd.set_time(0.0)
+    assert bnd.build() == 0
+    nb.build(1.5)
+    n = st.n_fluid
+    xs = st.x.to_numpy()[: n + st.n_img[None]]
+    src = st.src.to_numpy()[: n + st.n_img[None]]
+    rows = [nb.nbr.to_numpy()[i, : nb.nn.to_numpy()[i]] for i in range(n)]
+    return xs, src, rows
+
+
+def test_no_pair_sees_across_a_thin_wall():
+    """A zero-thickness wall (the cone's side, the L-box's hopper front) with fluid on both sides:
+    no fluid pair across it and no image for a particle on the image's own side of the wall
+    (method.md eq. (15b)); pairs around the wall's end still see each other."""
+    from scc_taichi.boundary import Wall
+
+    dx = 0.01
+    g = np.arange(-0.1, 0.1 + 1e-9, dx)
+    x = np.array([(a + 0.5 * dx, b) for a in g for b in g if abs(a + 0.5 * dx) > 0.2 * dx], np.float32)
+    wall = Wall((0.0, -0.05), (0.0, 0.2))  # x = 0 from y = -0.05 up, open below
+    xs, src, rows = _thin_wall_table(x, [wall])
+    n = len(x)
+    crossings = below = 0
+    for i, row in enumerate(rows):
+        for j in row:
+            if j < n:
+                if np.sign(xs[i, 0]) != np.sign(xs[j, 0]):
+                    # a fluid pair across x = 0 must pass below the wall's end
+                    yc = xs[i, 1] + (xs[j, 1] - xs[i, 1]) * (0 - xs[i, 0]) / (xs[j, 0] - xs[i, 0])
+                    assert yc < -0.05 + 1e-6, (i, j)  # (through its end point: open)
+                    below += 1
+            else:  # an image: its source on i's side, the image itself on the other
+                assert np.sign(xs[src[j], 0]) == np.sign(xs[i, 0]), (i, j)
+                assert np.sign(xs[j, 0]) != np.sign(xs[i, 0]), (i, j)
+                crossings += 1
+    assert crossings > 100 and below > 10  # both kinds of pair are there to check
+
+
+def test_no_fluid_pair_through_a_bar():
+    """Two particles on either side of a bar see each other only around it, not through it."""
+    from scc_taichi.boundary import Circle
+
+    dx = 0.01
+    x = np.array([(-0.017, 0.0), (0.017, 0.0), (-0.015, 0.03), (0.015, 0.03)], np.float32)  # pairs 0.034, 0.03 apart (support 0.036)
+    xs, src, rows = _thin_wall_table(x, [], circles=[Circle((0.0, 0.0), 0.015)])
+    fluid = [set(int(j) for j in row if j < len(x)) for row in rows]
+    assert 1 not in fluid[0] and 0 not in fluid[1]  # through the bar's centre
+    assert 3 in fluid[2] and 2 in fluid[3]          # the chord above it misses the bar
+
+
+def test_an_image_off_the_grid_is_kept_a_fluid_particle_off_it_is_counted():
+    """An image beyond the grid (a lifted cone's side above the domain mirrors a particle near the
+    top) lands in the edge cell, where its neighbours still find it; a fluid particle off the grid
+    is counted (the step stops)."""
+    dx = 0.01
+    x = np.array([[0.05, 0.425], [0.05, 0.2]], np.float32)
+    st = ParticleState(len(x), 8)
+    st.load(x)
+    tab = K.KernelTable("quintic", 1.2 * dx, 1.2 * dx)
+    nb = NeighbourSearch(st, tab, (0.0, 0.4, 0.0, 0.4), 50, 1, False, dx * dx)
+    assert nb.ny * nb.cell < 0.44  # the grid's 12 cells of 0.036 m end at 0.432 m
+    xs = st.x.to_numpy()
+    xs[2] = (0.05, 0.44)  # an image above the grid, 1.5 cm from particle 0
+    st.x.from_numpy(xs)
+    src = st.src.to_numpy()
+    src[2] = 1
+    st.src.from_numpy(src)
+    st.vol.from_numpy(np.ones(st.n_total, np.float32))
+    st.n_img[None] = 1
+    outside, overflow = nb.build(1.5)
+    assert outside == 0 and overflow == 0
+    assert 2 in nb.nbr.to_numpy()[0, : nb.nn.to_numpy()[0]]
+    xs[1] = (0.05, 0.46)  # now a fluid particle off the grid
+    st.x.from_numpy(xs)
+    assert nb.build(1.5)[0] == 1

@@ -118,3 +118,21 @@ def test_the_solver_kernel_is_the_operator_whose_spectrum_is_tested():
     acc = sim.acc.to_numpy()[:nf].reshape(-1)
     ref = G @ q
     assert np.abs(acc - ref).max() < 1e-4 * np.abs(ref).max()
+
+
+def test_the_incremental_step_is_stable_up_to_lambda_four_thirds():
+    """Eq. (22c) against the step itself: one mode of K = lam (a 1 x 1 system), the incremental
+    map (u, s) -> (u', s') iterated; it grows exactly where growth() says, past lam = 4/3."""
+    from benchmarks.projection_modes import growth
+
+    for lam in (0.5, 1.0, 1.3, 1.36, 1.9, -0.02):
+        # D = 1, G = -lam, A = 1 (K = -A^-1 D G = lam): u* = u - G s, ds = -A^-1 D u*, u' = u* - G ds
+        u, s = 1.0, 0.0
+        for _ in range(400):
+            us = u + lam * s
+            ds = -us
+            u, s = us + lam * ds, s + ds
+        rate = (abs(u) + abs(s)) ** (1 / 400)
+        assert rate == pytest.approx(growth(lam), rel=0.02, abs=0.02), lam
+        assert (rate > 1.0) == (lam > 4 / 3 or lam < 0), lam
+    assert growth(1.9, incremental=False) < 1 < growth(1.9)

@@ -103,6 +103,7 @@ class ISPH:
         self.nbrs = NeighbourSearch(st, self.table, self.bounds, width, self.n_min, num.dynamic_h, self.V)
         self.bnd = Boundary(st, scene.walls, self.R, num.wall_velocity, self.rho, self.g,
                             scene.periodic, scene.circles, mirror_walls=num.wall_model == "mirror")
+        self.nbrs.see_walls(self.bnd)
         # the scheme, fixed for the run (compile-time in the kernels)
         self.implicit = num.viscous == "implicit"
         self.incremental = num.projection == "incremental"
