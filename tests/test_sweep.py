@@ -192,10 +192,10 @@ def test_sf_class_bounds():
 
 @pytest.fixture(scope="module")
 def two_by_two(tmp_path_factory):
-    """A 2 x 2 sweep on a LocalCluster of 2 workers: tau_y 50 / 70 Pa x numerics.dt_min 1e-7 / 0.005 s
+    """A 2 x 2 sweep on a LocalCluster of 2 workers: mu_p 20 / 50 Pa s x numerics.dt_min 1e-7 / 0.005 s
     (0.005 s is above the first step's 4 ms: the watchdog stops those two points at once)."""
     tmp = tmp_path_factory.mktemp("sweep")
-    path = _write_sweep(tmp, [{"key": "material.yield_stress", "values": [50.0, 70.0]},
+    path = _write_sweep(tmp, [{"key": "material.plastic_viscosity", "values": [20.0, 50.0]},
                               {"key": "numerics.dt_min", "values": [1e-7, 0.005]}])
     t0 = time.perf_counter()
     r = _cli("--sweep", str(path), "--workers", "2")
@@ -213,10 +213,12 @@ def test_sweep_2x2_failed_point_recorded(two_by_two):
     ok = [r for r in rows if r["numerics.dt_min"] == 1e-7]
     bad = [r for r in rows if r["numerics.dt_min"] == 0.005]
     for r in ok:
-        assert r["status"] == "t_end" and 300 < r["SF_mm"] < 700 and r["steps"] > 10 and not r["message"]
+        assert r["status"] == "t_end" and 250 < r["SF_mm"] < 700 and r["steps"] > 10 and not r["message"]
         assert Path(r["run_dir"], "summary.json").exists() and r["attempts"] == 1
-    # the stiffer mix has spread less at the same time
-    assert ok[0]["SF_mm"] > ok[1]["SF_mm"]
+    # the more viscous mix has spread less at the same time (at 0.4 s it is the viscosity that acts,
+    # single 6 mm runs: 20 / 50 / 80 Pa s 379 / 278 / 295 mm; the yield stress hardly yet: the
+    # running diameter with 30 / 100 Pa 325 / 326 mm)
+    assert ok[0]["SF_mm"] > 1.15 * ok[1]["SF_mm"]
     for r in bad:
         assert r["status"] == "failed" and r["message"].startswith("time step collapsed"), r
     assert "2 points at a time, 1 Taichi thread(s) each, on a LocalCluster" in out
