@@ -250,9 +250,9 @@ def sheet(times=(0.7405, 0.752), half=0.04):
     spreading as a sheet a few particles thick: the solver's operators over the 8 cm of the sheet
     where the incremental step blew up at t = 0.7553 s (the particles outside held at 0), with the
     blended free-surface rows, at ``times``: the range of lambda and the growth per step of both
-    maps. Also the step run on to 0.78 s with the paper's map (the same state)."""
+    maps."""
     from scc_taichi import config, runtime, scenes
-    from scc_taichi.solver import ISPH, SolverError
+    from scc_taichi.solver import ISPH
 
     runtime.init("cpu", "f32")
     sets = [f"numerics.dx={SHEET['dx']}", f"material.plastic_viscosity={SHEET['plastic_viscosity']}",

@@ -177,11 +177,10 @@ class NeighbourSearch:
 
     # ------------------------------------------------------------------ smoothing lengths
     @ti.func
-    def count_within(self, i, R):
-        """Neighbours of i (itself not counted) closer than R."""
+    def count_within(self, i, R, mw, mc):
+        """Neighbours of i (itself not counted) closer than R that it sees (mw, mc: its near_mask)."""
         xi = self.st.x[i]
         cx, cy = self.cell_xy(xi)
-        mw, mc = self.near_mask(xi)
         cnt = 0
         for dj in range(-1, 2):
             ccy = cy + dj
@@ -198,11 +197,12 @@ class NeighbourSearch:
         for i in range(self.st.n_fluid):
             lev = 0
             if dynamic:
-                if self.count_within(i, self.tab.radius(0)) < self.n_min:
+                mw, mc = self.near_mask(self.st.x[i])  # once for the whole bisection
+                if self.count_within(i, self.tab.radius(0), mw, mc) < self.n_min:
                     lo, hi = 1, N_LEVELS - 1  # smallest level with enough neighbours, else the last
                     while lo < hi:
                         mid = (lo + hi) // 2
-                        if self.count_within(i, self.tab.radius(mid)) >= self.n_min:
+                        if self.count_within(i, self.tab.radius(mid), mw, mc) >= self.n_min:
                             hi = mid
                         else:
                             lo = mid + 1
