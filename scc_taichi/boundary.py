@@ -353,9 +353,9 @@ class Boundary:
 
     @ti.kernel
     def keep_out(self, t_old: float, t_new: float, d_min: float) -> ti.i32:
-        """Safety net: a fluid particle whose step took it across a wall (the side of the wall's
-        line changed while its foot stayed on the segment) is reflected back to the side it came
-        from, and its normal velocity set to the wall's. Returns how many were put back.
+        """Safety net: a fluid particle whose step took it across a wall (its path from x_old met
+        the segment) is reflected back to the side it came from, and its normal velocity set to
+        the wall's. Returns how many were put back.
         A particle closer than ``d_min`` to a wall (or a bar's surface) is moved out to ``d_min``
         and loses its normal velocity towards the wall (counted in ``n_clamped``): at distance d
         its mirror image stands 2 d away, and as d -> 0 the two merge into one doubled point that
@@ -363,6 +363,28 @@ class Boundary:
         (a void opens on the wall, which the free-surface test then takes for surface)."""
         n_fixed = 0
         for i in range(self.st.n_fluid):
+            # crossings: the step's path met the segment (where it met the wall's line, not where it
+            # ended: a particle that went out through a corner ends beyond both walls' feet); two
+            # passes, since a corner particle put back across one wall may still be beyond the other
+            for _ in ti.static(range(2)):
+                for w in range(self.nw):
+                    if self.active[w]:
+                        a1, b1 = self.wa[w], self.wb[w]
+                        v = self.wv[w]
+                        a0 = a1 - v * (t_new - t_old)
+                        ab = b1 - a1
+                        n = ti.Vector([-ab[1], ab[0]]).normalized()
+                        d0 = (self.st.x_old[i] - a0).dot(n)
+                        d1 = (self.st.x[i] - a1).dot(n)
+                        if d0 * d1 < 0.0:
+                            lam = d0 / (d0 - d1)
+                            xc = self.st.x_old[i] + lam * (self.st.x[i] - self.st.x_old[i])
+                            sc = (xc - (a0 + lam * (a1 - a0))).dot(ab) / ab.norm_sqr()
+                            if 0.0 <= sc <= 1.0:
+                                self.st.x[i] -= 2.0 * d1 * n
+                                u = self.st.u[i]
+                                self.st.u[i] = u - (u - v).dot(n) * n
+                                n_fixed += 1
             for w in range(self.nw):
                 if self.active[w]:
                     a1, b1 = self.wa[w], self.wb[w]
@@ -374,12 +396,6 @@ class Boundary:
                     d1 = (self.st.x[i] - a1).dot(n)
                     s = (self.st.x[i] - a1).dot(ab) / ab.norm_sqr()
                     if 0.0 <= s <= 1.0:
-                        if d0 * d1 < 0.0:
-                            self.st.x[i] -= 2.0 * d1 * n
-                            d1 = -d1
-                            u = self.st.u[i]
-                            self.st.u[i] = u - (u - v).dot(n) * n
-                            n_fixed += 1
                         if ti.abs(d1) < d_min:
                             side = 1.0 if d1 > 0.0 or (d1 == 0.0 and d0 > 0.0) else -1.0
                             self.st.x[i] += (side * d_min - d1) * n

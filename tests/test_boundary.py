@@ -160,6 +160,23 @@ def test_keep_out_moves_a_particle_too_close_to_a_wall_out_to_the_least_distance
     np.testing.assert_allclose(x[:, 1], [0.0, 1e-9, 0.0007, 0.0001], atol=1e-9)
 
 
+def test_keep_out_puts_back_a_particle_that_left_through_a_corner():
+    """A step that takes a particle out through the corner of a floor and an end wall ends beyond
+    both walls' feet; the net finds where its path met a segment and puts it back inside (the
+    2 mm L-box with 3 bars lost a particle below the end wall's foot at 13.7 s). A particle that
+    passes the free end of a wall (a gap) is left alone."""
+    walls = [Wall((0.0, 0.0), (0.8, 0.0)), Wall((0.8, 0.0), (0.8, 0.15))]
+    for x_old, x_new in (([0.799, 0.0005], [0.8015, -0.0010]),   # meets the floor first
+                         ([0.7995, 0.002], [0.8010, -0.0005])):  # meets the end wall first
+        crossed, _, x, v = _after_keep_out([x_old], [x_new], [[1.0, -1.0]], walls, 0.0)
+        assert crossed == 2, (x_old, crossed)
+        assert 0.0 < x[0, 0] < 0.8 and x[0, 1] > 0.0, x
+        assert v[0, 0] == pytest.approx(0.0, abs=1e-7) and v[0, 1] == pytest.approx(0.0, abs=1e-7)
+    gate = [Wall((0.5, 0.01), (0.5, 0.3))]  # its lower end 10 mm above the floor
+    crossed, _, x, _ = _after_keep_out([[0.499, 0.005]], [[0.501, 0.004]], [[1.0, 0.0]], gate, 0.0)
+    assert crossed == 0 and x[0, 0] == pytest.approx(0.501, abs=1e-7)
+
+
 def test_keep_out_clamps_on_the_side_the_particle_is_on_and_around_bars():
     from scc_taichi.boundary import Circle
 
