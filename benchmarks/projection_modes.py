@@ -53,7 +53,7 @@ def operators(sim, gradient: str, window=None, blend: bool = False):
     st, nb = sim.state, sim.nbrs
     nf = st.n_fluid
     nn, nbr, gw, F = nb.nn.to_numpy(), nb.nbr.to_numpy(), nb.gw.to_numpy(), nb.F.to_numpy()
-    Lc, src, Arule = nb.Lc.to_numpy(), st.src.to_numpy(), st.A_div.to_numpy()  # the divergence's rule (16b)
+    Lc, src, Arule = nb.Lc.to_numpy(), st.src.to_numpy(), st.A.to_numpy()
     fs = st.fs.to_numpy().astype(bool)
     theta = nb.theta.to_numpy()
     xs = st.x.to_numpy()
@@ -119,7 +119,7 @@ def axisymmetric_operators(sim, gradient: str = "stabilised"):
     _, G, _, fs = operators(sim, gradient)
     st, nb = sim.state, sim.nbrs
     nf = st.n_fluid
-    vol, src, xs, Ar = st.vol.to_numpy(), st.src.to_numpy(), st.x.to_numpy(), st.A_div.to_numpy()
+    vol, src, xs, Ar = st.vol.to_numpy(), st.src.to_numpy(), st.x.to_numpy(), st.A.to_numpy()
     nn, nbr, F, gw = nb.nn.to_numpy(), nb.nbr.to_numpy(), nb.F.to_numpy(), nb.gw.to_numpy()
     rad = np.maximum(xs[src, 0], AXIS_R_MIN * sim.dx)
     D = np.zeros((nf, 2 * nf))

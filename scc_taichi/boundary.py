@@ -210,21 +210,12 @@ class Boundary:
         return A, beta
 
     @ti.func
-    def divergence_rule(self, w):
-        """(A, beta) of the image velocity the divergence sees (eq. (16b)), whatever the wall's
-        rule: the reflection I - 2 n n^T, beta = 2 (u_w . n) n (the free-slip rule). A wall holds
-        back only the normal velocity; the tangential part is extended evenly, so div u near a
-        no-slip wall is not missing the images' half of d u_t / d t."""
-        n = self.normal(w)
-        return self.rule_matrix(0, n), 2.0 * self.wv[w].dot(n) * n
-
-    @ti.func
     def g_normal(self, w):
         n = self.normal(w)
         return self.g.dot(n) * n
 
     @ti.func
-    def add_image(self, x_img, src, A, beta, gn, vol, w1, w2, A_div, beta_div):
+    def add_image(self, x_img, src, A, beta, gn, vol, w1, w2):
         k = ti.atomic_add(self.st.n_img[None], 1)
         if k < self.st.image_capacity:
             s = self.st.n_fluid + k
@@ -233,8 +224,6 @@ class Boundary:
             self.st.src[s] = src
             self.st.A[s] = A
             self.st.beta[s] = beta
-            self.st.A_div[s] = A_div
-            self.st.beta_div[s] = beta_div
             self.st.cp[s] = self.rho * self.g.dot(x_img - self.st.x[src])
             self.st.gn[s] = gn
             self.st.vol[s] = vol * self.st.vol[src]
@@ -279,8 +268,7 @@ class Boundary:
                 w = self.near[i, q]
                 self.hits[w] += 1
                 A, beta = self.rule(w)
-                Ad, bd = self.divergence_rule(w)
-                self.add_image(self.reflect(x, w), i, A, beta, self.g_normal(w), 1.0, w, -1, Ad, bd)
+                self.add_image(self.reflect(x, w), i, A, beta, self.g_normal(w), 1.0, w, -1)
             for q1 in range(cnt):
                 for q2 in range(q1 + 1, cnt):
                     w1, w2 = self.near[i, q1], self.near[i, q2]
@@ -302,10 +290,7 @@ class Boundary:
                         A = -ti.Matrix.identity(float, 2)
                         beta = 0.5 * (b1 + b2)
                     gn = self.g_normal(w1) + self.g_normal(w2)
-                    Ad1, bd1 = self.divergence_rule(w1)
-                    Ad2, bd2 = self.divergence_rule(w2)
-                    self.add_image(self.reflect(self.reflect(x, w1), w2), i, A, beta, gn, 1.0, w1, w2, Ad2 @ Ad1,
-                                   Ad2 @ bd1 + bd2)
+                    self.add_image(self.reflect(self.reflect(x, w1), w2), i, A, beta, gn, 1.0, w1, w2)
             for c in range(self.n_circles):
                 # a bar: the image lies on the same ray, as far inside the surface as x is outside
                 rc = x - self.cc[c]
@@ -315,9 +300,8 @@ class Boundary:
                     n = rc / dist
                     A = self.rule_matrix(self.crule[c], n)
                     # the reflection r -> 2a - r squeezes arcs by (a - d)/(a + d): so is the volume
-                    zero = ti.Vector([0.0, 0.0])
-                    self.add_image(x - 2.0 * d * n, i, A, zero, self.g.dot(n) * n,
-                                   (self.ca[c] - d) / (self.ca[c] + d), -1, -1, self.rule_matrix(0, n), zero)
+                    self.add_image(x - 2.0 * d * n, i, A, ti.Vector([0.0, 0.0]), self.g.dot(n) * n,
+                                   (self.ca[c] - d) / (self.ca[c] + d), -1, -1)
         self.st.n_mirror[None] = ti.min(self.st.n_img[None], self.st.image_capacity)
 
     @ti.kernel
@@ -343,8 +327,6 @@ class Boundary:
                     self.st.src[s] = self.st.src[j]
                     self.st.A[s] = self.st.A[j]
                     self.st.beta[s] = self.st.beta[j]
-                    self.st.A_div[s] = self.st.A_div[j]
-                    self.st.beta_div[s] = self.st.beta_div[j]
                     self.st.cp[s] = self.st.cp[j]
                     self.st.gn[s] = self.st.gn[j]
                     self.st.vol[s] = self.st.vol[j]
@@ -479,24 +461,16 @@ class Boundary:
 
     @ti.func
     def images_velocity_f(self, dt):
-        """u_k = A u_src + beta + (I - A) dt (g.n) n (eq. (16)).
+        """u_k = A u_src + beta + (I - A) dt (g.n) n.
 
         The last term gives the image the wall-normal body-force increment of the current step:
         the hydrostatic pressure rule cp already carries that part of g, so without it the wall
         would be counted twice (once as a velocity jump in div u*, once in cp)."""
-        self._images_velocity_f(dt, self.st.A, self.st.beta)
-
-    @ti.func
-    def images_velocity_div_f(self, dt):
-        """The images' velocity the PPE's divergence sees: eq. (16) with the rule of (16b)."""
-        self._images_velocity_f(dt, self.st.A_div, self.st.beta_div)
-
-    @ti.func
-    def _images_velocity_f(self, dt, A: ti.template(), beta: ti.template()):
         ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
+            A = self.st.A[k]
             gs = dt * self.st.gn[k]
-            self.st.u[k] = A[k] @ (self.st.u[self.st.src[k]] - gs) + beta[k] + gs
+            self.st.u[k] = A @ (self.st.u[self.st.src[k]] - gs) + self.st.beta[k] + gs
 
     @ti.kernel
     def images_copy_scalars(self):

@@ -41,8 +41,6 @@ class ParticleState:
         self.src = ti.field(ti.i32, shape=n)                 # imaged fluid particle
         self.A = ti.Matrix.field(2, 2, float, shape=n)       # velocity rule matrix
         self.beta = ti.Vector.field(2, float, shape=n)       # velocity rule offset [m/s]
-        self.A_div = ti.Matrix.field(2, 2, float, shape=n)   # the divergence's rule: the wall's reflection (16b)
-        self.beta_div = ti.Vector.field(2, float, shape=n)   # ... and its offset [m/s]
         self.cp = ti.field(float, shape=n)                   # pressure rule offset [Pa]
         self.gn = ti.Vector.field(2, float, shape=n)         # wall-normal part of g [m/s^2] (see boundary)
         self.vol = ti.field(float, shape=n)                  # volume / dx^2 (1; a bar's images less)
@@ -97,8 +95,6 @@ class ParticleState:
                 self.src[i] = i
                 self.A[i] = ti.Matrix.identity(float, 2)
                 self.beta[i] = ti.Vector([0.0, 0.0])
-                self.A_div[i] = ti.Matrix.identity(float, 2)
-                self.beta_div[i] = ti.Vector([0.0, 0.0])
                 self.cp[i] = 0.0
                 self.gn[i] = ti.Vector([0.0, 0.0])
                 self.vol[i] = 1.0

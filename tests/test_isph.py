@@ -89,35 +89,6 @@ def test_ppe_operator_is_the_laplacian():
     np.testing.assert_allclose(Mp, -4.0 / 1000.0, rtol=0.02)
 
 
-@pytest.mark.parametrize("wall_velocity", ["no_slip", "paper", "free_slip"])
-def test_divergence_sees_the_walls_reflection(wall_velocity):
-    """eq. (16b): whatever a wall's velocity rule, the PPE's divergence extends the velocity by the
-    wall's reflection. A stagnation flow u = (a (x - x_c), -a y) on the floor (zero normal velocity
-    there, the tangential part slipping, as a fast first layer does) is divergence-free; the rows
-    at the floor read it so within 3 % of a (with the no-slip rule's odd extension instead: up to 1.07 a)."""
-    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.06}, WATER,
-                      {"dx": 0.004, "wall_velocity": wall_velocity, "viscous": "explicit"}, gravity=[0.0, 0.0])
-    sim = _sim(cfg)
-    sim.find_neighbours()
-    nf = sim.state.n_fluid
-    x = sim.state.x.to_numpy()
-    a, dt = 2.0, 1e-3
-
-    def rhs(u_fluid):
-        u = np.zeros_like(x)
-        u[:nf] = u_fluid
-        sim.state.u.from_numpy(u.astype(np.float32))
-        sim.state.p.fill(0.0)
-        sim._velocity_ppe(dt, 0.0, True)
-        return sim.cg_p.b.to_numpy()[:nf, 0]
-
-    xf = x[:nf]
-    div = -dt * rhs(np.stack([a * (xf[:, 0] - 0.05), -a * xf[:, 1]], axis=1))
-    floor = (xf[:, 1] < sim.R) & (xf[:, 0] > sim.R) & (xf[:, 0] < 0.1 - sim.R)
-    assert floor.sum() >= 20
-    assert np.abs(div[floor]).max() < 0.03 * a, np.abs(div[floor]).max() / a
-
-
 def _manufactured(sim):
     """b = M p for a smooth pressure that is 0 on the free surface; returns that pressure."""
     cg = sim.cg_p

@@ -505,7 +505,7 @@ class ISPH:
         if ti.static(self.implicit):
             for i in range(self.state.n_fluid):
                 self.state.u[i] = self.cg_u.x[i]
-        self.bnd.images_velocity_div_f(shift)
+        self.bnd.images_velocity_f(shift)
         return self._assemble_ppe_f(dt, rows)
 
     @ti.kernel
