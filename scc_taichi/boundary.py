@@ -472,6 +472,33 @@ class Boundary:
             gs = dt * self.st.gn[k]
             self.st.u[k] = A @ (self.st.u[self.st.src[k]] - gs) + self.st.beta[k] + gs
 
+    @ti.func
+    def images_velocity_div_f(self, dt, B: ti.template()):
+        """The images' velocity the PPE's divergence sees (eq. (16b)): the source's velocity
+        extended linearly to the image, u_src + B_src (r_m - r_src) (B the fluid-only velocity
+        gradient), with the normal part mirrored as by the free-slip rule, -(u_src . n) + 2 (u_w . n)
+        (plus the sigma g_n term of (16)), across each wall it was reflected across (a bar: n
+        radial). A periodic ghost keeps its source slot's rule (16)."""
+        ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
+        for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
+            s = self.st.src[k]
+            us = self.st.u[s]
+            gs = dt * self.st.gn[k]
+            if k < self.st.n_fluid + self.st.n_mirror[None]:
+                u = us + B[s] @ (self.st.x[k] - self.st.x[s])
+                w1, w2 = self.img_w[k][0], self.img_w[k][1]
+                n1 = (self.st.x[s] - self.st.x[k]).normalized(1e-30)  # a bar's image: radial
+                v1 = ti.Vector([0.0, 0.0])
+                if w1 >= 0:
+                    n1, v1 = self.normal(w1), self.wv[w1]
+                u += (2.0 * (v1 + gs).dot(n1) - us.dot(n1) - u.dot(n1)) * n1
+                if w2 >= 0:
+                    n2 = self.normal(w2)
+                    u += (2.0 * (self.wv[w2] + gs).dot(n2) - us.dot(n2) - u.dot(n2)) * n2
+                self.st.u[k] = u
+            else:
+                self.st.u[k] = self.st.A[k] @ (us - gs) + self.st.beta[k] + gs
+
     @ti.kernel
     def images_copy_scalars(self):
         self.images_copy_scalars_f()

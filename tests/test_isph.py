@@ -89,6 +89,47 @@ def test_ppe_operator_is_the_laplacian():
     np.testing.assert_allclose(Mp, -4.0 / 1000.0, rtol=0.02)
 
 
+def _floor_divergence(wall_velocity, field):
+    """div u of the PPE's floor rows (the solver's own assembly, eq. (16b)) for a velocity field
+    of the fluid particles, in a tank of water without gravity."""
+    cfg = make_config({"type": "tank", "width": 0.1, "fluid_height": 0.06}, WATER,
+                      {"dx": 0.004, "wall_velocity": wall_velocity, "viscous": "explicit"}, gravity=[0.0, 0.0])
+    sim = _sim(cfg)
+    sim.find_neighbours()
+    nf, dt = sim.state.n_fluid, 1e-3
+    x = sim.state.x.to_numpy()
+
+    def rhs(u_fluid):
+        u = np.zeros_like(x)
+        u[:nf] = u_fluid
+        sim.state.u.from_numpy(u.astype(np.float32))
+        sim.state.p.fill(0.0)
+        sim._velocity_ppe(dt, 0.0, True)
+        return sim.cg_p.b.to_numpy()[:nf, 0]
+
+    xf = x[:nf]
+    div = -dt * (rhs(field(xf)) - rhs(np.zeros((nf, 2))))
+    floor = (xf[:, 1] < sim.R) & (xf[:, 0] > sim.R) & (xf[:, 0] < 0.1 - sim.R)
+    assert floor.sum() >= 20
+    return div[floor], sim.R
+
+
+@pytest.mark.parametrize("wall_velocity", ["no_slip", "paper"])
+def test_divergence_extends_the_flow_through_the_wall(wall_velocity):
+    """eq. (16b): the PPE's divergence extends each source's velocity linearly to its image (its
+    fluid-only gradient (16c)), the normal part mirrored. A stagnation flow on the floor whose first
+    layer slips, u = (a (x - x_c), -a y) (as a fast thin jet's), is divergence-free; the floor rows read
+    it so to 1e-6 a (the no-slip rule's odd extension: 0.53 a of compression). A resolved no-slip
+    flow, u = a (x - x_c) y / H, v = -a y^2 / (2 H), within 10 % of its largest rate a R / H (0.07: v's
+    curvature, which the mirrored normal part does not extend; the no-slip rule gives the same)."""
+    a, H, xc = 2.0, 0.02, 0.05
+    slip, _ = _floor_divergence(wall_velocity, lambda x: np.stack([a * (x[:, 0] - xc), -a * x[:, 1]], axis=1))
+    assert np.abs(slip).max() < 1e-3 * a, np.abs(slip).max() / a
+    stuck, R = _floor_divergence(wall_velocity, lambda x: np.stack([a * (x[:, 0] - xc) * x[:, 1] / H,
+                                                                 -a * x[:, 1] ** 2 / (2 * H)], axis=1))
+    assert np.abs(stuck).max() < 0.1 * a * R / H, np.abs(stuck).max() / (a * R / H)
+
+
 def _manufactured(sim):
     """b = M p for a smooth pressure that is 0 on the free surface; returns that pressure."""
     cg = sim.cg_p
