@@ -333,6 +333,14 @@ class Boundary:
                 else:
                     ti.atomic_add(self.st.overflow[None], 1)
 
+    @ti.func
+    def _wall_over_step(self, w, dt):
+        """Wall w over a step of dt: its start point then and now, its direction, unit normal and velocity."""
+        a1 = self.wa[w]
+        v = self.wv[w]
+        ab = self.wb[w] - a1
+        return a1 - v * dt, a1, ab, ti.Vector([-ab[1], ab[0]]).normalized(), v
+
     @ti.kernel
     def keep_out(self, t_old: float, t_new: float, d_min: float) -> ti.i32:
         """Safety net: a fluid particle whose step took it across a wall (its path from x_old met
@@ -351,11 +359,7 @@ class Boundary:
             for _ in ti.static(range(2)):
                 for w in range(self.nw):
                     if self.active[w]:
-                        a1, b1 = self.wa[w], self.wb[w]
-                        v = self.wv[w]
-                        a0 = a1 - v * (t_new - t_old)
-                        ab = b1 - a1
-                        n = ti.Vector([-ab[1], ab[0]]).normalized()
+                        a0, a1, ab, n, v = self._wall_over_step(w, t_new - t_old)
                         d0 = (self.st.x_old[i] - a0).dot(n)
                         d1 = (self.st.x[i] - a1).dot(n)
                         if d0 * d1 < 0.0:
@@ -369,11 +373,7 @@ class Boundary:
                                 n_fixed += 1
             for w in range(self.nw):
                 if self.active[w]:
-                    a1, b1 = self.wa[w], self.wb[w]
-                    v = self.wv[w]
-                    a0 = a1 - v * (t_new - t_old)
-                    ab = b1 - a1
-                    n = ti.Vector([-ab[1], ab[0]]).normalized()
+                    a0, a1, ab, n, v = self._wall_over_step(w, t_new - t_old)
                     d0 = (self.st.x_old[i] - a0).dot(n)
                     d1 = (self.st.x[i] - a1).dot(n)
                     s = (self.st.x[i] - a1).dot(ab) / ab.norm_sqr()
