@@ -478,19 +478,20 @@ class Boundary:
         extended linearly to the image, u_src + B_src (r_m - r_src) (B the fluid-only velocity
         gradient), with the normal part mirrored as by the free-slip rule, -(u_src . n) + 2 (u_w . n)
         (plus the sigma g_n term of (16)), across each wall it was reflected across (a bar: n
-        radial). A periodic ghost and an image across a symmetry axis keep their rule (16) (at the
-        axis the mirror is the exact extension: u_r odd, u_z even; a linear one from one side is
-        not, and let the resting water cylinder blow up at 0.21 s)."""
+        radial). A periodic ghost and an image across a free-slip wall or a symmetry axis keep their
+        rule (16): there the reflection is the exact extension (u_t even, u_n odd); a linear one
+        from one side is not (across the axis the resting water cylinder blew up at 0.21 s; at the
+        6 mm slump's free-slip cone 281 particles were put back in 1 s, against 6)."""
         ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
             s = self.st.src[k]
             us = self.st.u[s]
             gs = dt * self.st.gn[k]
             w1, w2 = self.img_w[k][0], self.img_w[k][1]
-            axis = 0  # an image across a symmetry axis: its rule (16) is the exact extension there
-            if w1 >= 0 and self.wrule[w1] == 3:
+            axis = 0  # across a free-slip wall or a symmetry axis rule (16) is the exact extension
+            if w1 >= 0 and (self.wrule[w1] == 0 or self.wrule[w1] == 3):
                 axis = 1
-            if w2 >= 0 and self.wrule[w2] == 3:
+            if w2 >= 0 and (self.wrule[w2] == 0 or self.wrule[w2] == 3):
                 axis = 1
             if k < self.st.n_fluid + self.st.n_mirror[None] and not axis:
                 u = us + B[s] @ (self.st.x[k] - self.st.x[s])
