@@ -488,12 +488,12 @@ class Boundary:
             us = self.st.u[s]
             gs = dt * self.st.gn[k]
             w1, w2 = self.img_w[k][0], self.img_w[k][1]
-            axis = 0  # across a free-slip wall or a symmetry axis rule (16) is the exact extension
+            exact = 0  # across a free-slip wall or a symmetry axis rule (16) is the exact extension
             if w1 >= 0 and (self.wrule[w1] == 0 or self.wrule[w1] == 3):
-                axis = 1
+                exact = 1
             if w2 >= 0 and (self.wrule[w2] == 0 or self.wrule[w2] == 3):
-                axis = 1
-            if k < self.st.n_fluid + self.st.n_mirror[None] and not axis:
+                exact = 1
+            if k < self.st.n_fluid + self.st.n_mirror[None] and not exact:
                 u = us + B[s] @ (self.st.x[k] - self.st.x[s])
                 n1 = (self.st.x[s] - self.st.x[k]).normalized(1e-30)  # a bar's image: radial
                 v1 = ti.Vector([0.0, 0.0])

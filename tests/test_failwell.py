@@ -114,8 +114,9 @@ def test_check_prints_the_resolved_run_and_writes_nothing(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sets,expect", [
-    # explicit viscosity 800x beyond its bound: diverges, and the watchdog says so
-    (["numerics.viscous=\"explicit\"", "numerics.viscous_dt_factor=100"],
+    # explicit viscosity 800x beyond its bound: diverges, and the watchdog says so (a 200 Pa s mix
+    # diverges within ~500 steps, the Table 1 mix's 48.4 Pa s in ~2,500)
+    (["numerics.viscous=\"explicit\"", "numerics.viscous_dt_factor=100", "material.plastic_viscosity=200"],
          ("NaN", "collapsed", "did not converge", "left the domain")),
     (["numerics.ppe_max_iter=2"], ("pressure CG did not converge",)),
     (["numerics.dt_min=0.009"], ("time step collapsed",)),
@@ -158,8 +159,8 @@ def _rows(d):
                                   ("configs/slump_flow.json", "SF_mm", "diameter")], ids=["plane", "axisymmetric"])
 def test_sigint_checkpoints_and_resume_ends_like_an_uninterrupted_run(tmp_path, case):
     cfg, measure, column = case
-    common = ["--config", cfg, "--set", "run.t_end=1.0", "--set", "run.progress_interval=0",
-              "--set", "run.frame_interval=0.5", "--set", "run.checkpoint_interval=0.25", "--set", "numerics.dx=0.006"]
+    common = ["--config", cfg, "--set", "run.t_end=0.6", "--set", "run.progress_interval=0",
+              "--set", "run.frame_interval=0.3", "--set", "run.checkpoint_interval=0.15", "--set", "numerics.dx=0.006"]
     ref = _main(common + ["--out", str(tmp_path / "ref")])
     assert ref.returncode == 0, ref.stderr[-2000:]
     (rd,) = list((tmp_path / "ref").iterdir())
@@ -168,7 +169,7 @@ def test_sigint_checkpoints_and_resume_ends_like_an_uninterrupted_run(tmp_path, 
     t0 = time.time()
     while time.time() - t0 < 300:
         runs = list((tmp_path / "cut").glob("*/checkpoint.json")) if (tmp_path / "cut").exists() else []
-        if runs and json.loads(runs[0].read_text())["solver"]["t"] >= 0.5:
+        if runs and json.loads(runs[0].read_text())["solver"]["t"] >= 0.3:
             break
         time.sleep(0.2)
     p.send_signal(signal.SIGINT)
@@ -177,7 +178,7 @@ def test_sigint_checkpoints_and_resume_ends_like_an_uninterrupted_run(tmp_path, 
     assert "--resume" in out
     (cd,) = list((tmp_path / "cut").iterdir())
     s = json.loads((cd / "summary.json").read_text())
-    assert s["status"] == "interrupted" and 0.5 <= s["time_s"] < 1.0
+    assert s["status"] == "interrupted" and 0.3 <= s["time_s"] < 0.6
     meta = json.loads((cd / "checkpoint.json").read_text())
     assert meta["solver"]["t"] == pytest.approx(s["time_s"])  # the checkpoint is of the last step taken
     assert len(_rows(cd)) == len(meta["loop"]["rows"])

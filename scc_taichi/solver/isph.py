@@ -131,7 +131,7 @@ class ISPH:
         self.policy = PreconditionerPolicy(num.preconditioner)
         self.acc = ti.Vector.field(2, float, shape=n_f)   # scratch: accelerations, shifts [m/s^2 | m]
         self.du = ti.Vector.field(2, float, shape=n_f)    # scratch: velocity increments [m/s]
-        self.grad_f = ti.Matrix.field(2, 2, float, shape=n_f)  # the fluid-only grad u of eq. (16c) [1/s]
+        self.grad_f = ti.Matrix.field(2, 2, float, shape=n_f)  # eq. (16c)'s grad u, at image sources [1/s]
         self.img_c = ti.Vector.field(2, float, shape=max(1, cap))  # scratch: images' constant velocity parts
         self.p_old = ti.field(float, shape=st.n_total)  # p^n of every slot (incremental projection)
         self.max_u = ti.field(float, shape=())
@@ -506,24 +506,26 @@ class ISPH:
         if ti.static(self.implicit):
             for i in range(self.state.n_fluid):
                 self.state.u[i] = self.cg_u.x[i]
-        self._fluid_gradient_f()
+        self._image_sources_gradient_f()
         self.bnd.images_velocity_div_f(shift, self.grad_f)
         return self._assemble_ppe_f(dt, rows)
 
     @ti.func
-    def _fluid_gradient_f(self):
-        """grad u of each fluid particle from its fluid neighbours only (eq. (16c)), exact for a
+    def _image_sources_gradient_f(self):
+        """grad u of each image's source from its fluid neighbours only (eq. (16c)), exact for a
         linear field: B_i = S_i M_i^-1, S_i = sum_j V (u_j - u_i) (x) gW_ij, M_i = sum_j V (r_j - r_i)
         (x) gW_ij (the identity where the support is full, about half of it on a wall); 0 where M_i
-        is near singular (det M_i < 0.1 (tr M_i / 2)^2: too few neighbours on too few sides)."""
-        for i in range(self.state.n_fluid):
+        is near singular (det M_i < 0.1 (tr M_i / 2)^2: too few neighbours on too few sides). Only
+        the sources are computed (a source with two images is written twice, with the same value)."""
+        for k in range(self.state.n_fluid, self.state.n_fluid + self.state.n_img[None]):
+            i = self.state.src[k]
             S = ti.Matrix.zero(float, 2, 2)
             M = ti.Matrix.zero(float, 2, 2)
             ui, xi = self.state.u[i], self.state.x[i]
-            for k in range(self.nbrs.nn[i]):
-                j = self.nbrs.nbr[i, k]
+            for m in range(self.nbrs.nn[i]):
+                j = self.nbrs.nbr[i, m]
                 if j < self.state.n_fluid:
-                    g = self.nbrs.gw[i, k]
+                    g = self.nbrs.gw[i, m]
                     S += self.V * (self.state.u[j] - ui).outer_product(g)
                     M += self.V * (self.state.x[j] - xi).outer_product(g)
             B = ti.Matrix.zero(float, 2, 2)
