@@ -196,11 +196,13 @@ def test_bingham_pipe_against_buckingham_reiner():
 
 @pytest.mark.slow
 def test_coarse_slump_flow_spreads_to_the_yield_stress_disc(tmp_path):
-    """configs/slump_flow.json at 6 mm to rest: the diameter SF 6-12 % short of Roussel & Coussot's
-    590 mm (eq. (56); measured -9.0 %; the resolution series 6 / 4 / 3 / 2 mm: -9.0 / -9.6 / -6.5 /
-    -3.2 %: a coarse pile stops short), T500 between 3 and 5 s (measured 3.96 s; 2.61 s at 2 mm),
-    the classes those values give, no particle across the axis, the spread only growing (a run
-    that sprays or shrinks is not a slump)."""
+    """configs/slump_flow.json at 6 mm to rest: the diameter SF between 12 % short of and 2 % past
+    Roussel & Coussot's 590 mm (eq. (56)), T500 between 1.8 and 4.5 s, the classes those values give,
+    no particle across the axis, the spread only growing (a run that sprays or shrinks is not a
+    slump). The 6 mm pile pauses near 500 mm at t = 2-4 s and creeps on from there chaotically:
+    six realisations (run.realisation 0-5) gave SF 551-583 mm (-6.6 to -1.2 %), T500 2.10-3.59 s,
+    and realisation 0 on another CPU (AVX2, not AVX-512) 537 mm (-9.0 %), 3.96 s; the diameter at
+    t = 1 s is 431-434 mm in all of them, which the test also holds (the collapse is not chaotic)."""
     import csv
     import json
 
@@ -213,12 +215,14 @@ def test_coarse_slump_flow_spreads_to_the_yield_stress_disc(tmp_path):
     res = app.run(cfg, str(tmp_path), log=lambda *a: None)
     s = json.loads((res.run_dir / "summary.json").read_text())
     assert s["status"] == "rest", s["message"]
-    assert -0.12 < s["SF_mm"] / 590.0 - 1.0 < -0.06, s["SF_mm"]
+    assert -0.12 < s["SF_mm"] / 590.0 - 1.0 < 0.02, s["SF_mm"]
     assert abs(s["analytic_diameter_m"] - 0.590) < 0.002
-    assert 3.0 < s["T500_s"] < 5.0, s["T500_s"]
+    assert 1.8 < s["T500_s"] < 4.5, s["T500_s"]
     assert s["slump_flow_class"] == slump_flow_class(s["SF_mm"] / 1000.0)
     assert s["viscosity_class"] == viscosity_class(s["T500_s"])
     assert s["wall_corrections"] <= 3
     rows = list(csv.DictReader(open(res.run_dir / "timeseries.csv")))
     d = np.array([float(r["diameter"]) for r in rows])
     assert np.all(np.diff(d) > -2 * 0.006), np.diff(d).min()  # no step back of more than a particle
+    t = np.array([float(r["time"]) for r in rows])
+    assert 0.425 < np.interp(1.0, t, d) < 0.440, np.interp(1.0, t, d)

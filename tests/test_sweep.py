@@ -248,11 +248,11 @@ def test_sigint_stops_cleanly(tmp_path):
     """SIGINT to the sweep: exit 130, the running point stopped with a checkpoint (SIGTERM from its
     worker going away), results.csv with the points not finished, and how to go on."""
     path = _write_sweep(tmp_path, [{"key": "material.yield_stress", "values": [50.0, 60.0, 70.0]}],
-                        sets=["numerics.dx=0.006", "run.t_end=30", "run.stop_at_rest=false"])
+                        sets=["numerics.dx=0.006", "run.t_end=300", "run.stop_at_rest=false"])
     proc = subprocess.Popen([sys.executable, "main.py", "--sweep", str(path), "--workers", "1"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # SIGINT once the first point's run is stepping (its time series is written at its 200th sample,
-    # t = 2 s of 30): not while it still compiles its kernels (an empty Taichi cache)
+    # t = 2 s of 300): not while it still compiles its kernels (an empty Taichi cache)
     deadline = time.time() + 150
     folder = None
     while time.time() < deadline:
