@@ -10,18 +10,20 @@ sys.path.insert(0, str(ROOT))
 
 
 def machine() -> dict:
-    cpu = ""
+    """The CPU (model, family, whether it has AVX-512: LLVM's code, and so the rounding of a chaotic run,
+    differs between AVX2 and AVX-512 machines), cores, Python and Taichi."""
+    info = {}
     try:
         for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+            key, _, value = line.partition(":")
+            info.setdefault(key.strip(), value.strip())
     except OSError:
         pass
     import taichi as ti
 
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "taichi": ".".join(map(str, ti.__version__))}
+    return {"cpu": info.get("model name", ""), "cpu_family": info.get("cpu family", ""),
+            "avx512": "avx512f" in info.get("flags", "").split(), "cores": os.cpu_count(),
+            "python": platform.python_version(), "taichi": ".".join(map(str, ti.__version__))}
 
 
 def write(name: str, payload: dict) -> Path:

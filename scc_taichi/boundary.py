@@ -478,20 +478,23 @@ class Boundary:
         extended linearly to the image, u_src + B_src (r_m - r_src) (B the fluid-only velocity
         gradient), with the normal part mirrored as by the free-slip rule, -(u_src . n) + 2 (u_w . n)
         (plus the sigma g_n term of (16)), across each wall it was reflected across (a bar: n
-        radial). A periodic ghost and an image across a free-slip wall or a symmetry axis keep their
-        rule (16): there the reflection is the exact extension (u_t even, u_n odd); a linear one
-        from one side is not (across the axis the resting water cylinder blew up at 0.21 s; at the
-        6 mm slump's free-slip cone 281 particles were put back in 1 s, against 6)."""
+        radial). A periodic ghost and an image across free-slip walls only or across a symmetry
+        axis keep their rule (16): there the reflection is the exact extension (u_t even, u_n odd);
+        a linear one from one side is not (across the axis the resting water cylinder blew up at
+        0.21 s; at the 6 mm slump's free-slip cone 281 particles were put back in 1 s, against 0).
+        A corner image across a no-slip floor and a free-slip cone takes (16b) like the floor's
+        images (with the corner's rule (16) a mode grew 4 % a step at any dt: method.md, (16b))."""
         ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
             s = self.st.src[k]
             us = self.st.u[s]
             gs = dt * self.st.gn[k]
             w1, w2 = self.img_w[k][0], self.img_w[k][1]
-            exact = 0  # across a free-slip wall or a symmetry axis rule (16) is the exact extension
-            if w1 >= 0 and (self.wrule[w1] == 0 or self.wrule[w1] == 3):
+            # across a symmetry axis, or free-slip walls only, rule (16) is the exact extension
+            exact = 0
+            if w1 >= 0 and self.wrule[w1] == 0 and (w2 < 0 or self.wrule[w2] == 0):
                 exact = 1
-            if w2 >= 0 and (self.wrule[w2] == 0 or self.wrule[w2] == 3):
+            if (w1 >= 0 and self.wrule[w1] == 3) or (w2 >= 0 and self.wrule[w2] == 3):
                 exact = 1
             if k < self.st.n_fluid + self.st.n_mirror[None] and not exact:
                 u = us + B[s] @ (self.st.x[k] - self.st.x[s])

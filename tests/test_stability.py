@@ -136,3 +136,24 @@ def test_the_incremental_step_is_stable_up_to_lambda_four_thirds():
         assert rate == pytest.approx(growth(lam), rel=0.02, abs=0.02), lam
         assert (rate > 1.0) == (lam > 4 / 3 or lam < 0), lam
     assert growth(1.9, incremental=False) < 1 < growth(1.9)
+
+
+def test_a_smaller_step_does_not_blow_up_the_slump():
+    """configs/slump.json at 6 mm, slumping under the rising cone at t = 0.3 s, then 150 steps of the
+    fixed dt = 4^-7 dt_CFL (4e-8 s: the flow barely moves): the largest speed stays near the
+    slump's 0.6 m/s. A mode that grows per step shows here and not at the adaptive dt; the corner
+    images across the no-slip floor and the free-slip cone taking the no-slip corner rule (16)
+    while the floor's images took (16b) grew one 4 % a step: 18 m/s after 86 steps."""
+    from conftest import ROOT
+    from scc_taichi import config
+
+    fresh_taichi()
+    cfg = config.load(ROOT / "configs" / "slump.json", ["numerics.dx=0.006", "numerics.dt_min=1e-12"])
+    sim = ISPH(cfg, scenes.build(cfg))
+    while sim.t < 0.3:
+        sim.step()
+    dt_cfl = cfg.numerics.cfl * sim.h0 / math.sqrt(9.81 * cfg.scene.height)
+    dt = 4.0 ** -7 * dt_cfl
+    sim.next_dt = lambda *a: dt
+    speeds = [sim.step().max_speed for _ in range(150)]
+    assert max(speeds) < 1.0, (max(speeds), int(np.argmax(speeds)))
