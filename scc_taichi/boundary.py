@@ -482,8 +482,9 @@ class Boundary:
         axis keep their rule (16): there the reflection is the exact extension (u_t even, u_n odd);
         a linear one from one side is not (across the axis the resting water cylinder blew up at
         0.21 s; at the 6 mm slump's free-slip cone 281 particles were put back in 1 s, against 0).
-        A corner image across a no-slip floor and a free-slip cone takes (16b) like the floor's
-        images (with the corner's rule (16) a mode grew 4 % a step at any dt: method.md, (16b))."""
+        A corner image across a free-slip wall and a wall of another rule (the cone's foot on the
+        no-slip floor) is the free-slip wall's reflection of the other wall's (16b) image field
+        (16d) (with the corner's rule (16) a mode grew 4 % a step at any dt: method.md, (16b))."""
         ti.loop_config(serialize=True)  # a few hundred images: the thread pool's wake-up costs more
         for k in range(self.st.n_fluid, self.st.n_fluid + self.st.n_img[None]):
             s = self.st.src[k]
@@ -496,7 +497,27 @@ class Boundary:
                 exact = 1
             if (w1 >= 0 and self.wrule[w1] == 3) or (w2 >= 0 and self.wrule[w2] == 3):
                 exact = 1
-            if k < self.st.n_fluid + self.st.n_mirror[None] and not exact:
+            mixed = 0  # a corner image across a free-slip wall and a wall of another rule
+            if w2 >= 0 and not exact and (self.wrule[w1] == 0 or self.wrule[w2] == 0):
+                mixed = 1
+            if mixed:
+                # the reflection across the free-slip wall of the other wall's image field (16b)
+                xs = self.st.x[s]
+                if self.wrule[w2] == 0:  # across w1 (linear), then reflected across w2
+                    no, nf = self.normal(w1), self.normal(w2)
+                    u = us + B[s] @ (self.reflect(xs, w1) - xs)
+                    u += (2.0 * (self.wv[w1] + gs).dot(no) - us.dot(no) - u.dot(no)) * no
+                    u += 2.0 * ((self.wv[w2] + gs).dot(nf) - u.dot(nf)) * nf
+                    self.st.u[k] = u
+                else:  # reflected across w1, then that field extended linearly across w2
+                    nf, no = self.normal(w1), self.normal(w2)
+                    R = ti.Matrix.identity(float, 2) - 2.0 * nf.outer_product(nf)
+                    xc = self.reflect(xs, w1)
+                    uc = us + 2.0 * ((self.wv[w1] + gs).dot(nf) - us.dot(nf)) * nf
+                    u = uc + R @ B[s] @ R @ (self.st.x[k] - xc)
+                    u += (2.0 * (self.wv[w2] + gs).dot(no) - uc.dot(no) - u.dot(no)) * no
+                    self.st.u[k] = u
+            elif k < self.st.n_fluid + self.st.n_mirror[None] and not exact:
                 u = us + B[s] @ (self.st.x[k] - self.st.x[s])
                 n1 = (self.st.x[s] - self.st.x[k]).normalized(1e-30)  # a bar's image: radial
                 v1 = ti.Vector([0.0, 0.0])
