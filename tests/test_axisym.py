@@ -196,13 +196,13 @@ def test_bingham_pipe_against_buckingham_reiner():
 
 @pytest.mark.slow
 def test_coarse_slump_flow_spreads_to_the_yield_stress_disc(tmp_path):
-    """configs/slump_flow.json at 6 mm to rest: the diameter SF between 12 % short of and 2 % past
-    Roussel & Coussot's 590 mm (eq. (56)), T500 between 1.8 and 4.5 s, the classes those values give,
-    no particle across the axis, the spread only growing (a run that sprays or shrinks is not a
-    slump). The 6 mm pile pauses near 500 mm at t = 2-4 s and creeps on from there chaotically:
-    six realisations (run.realisation 0-5) gave SF 551-583 mm (-6.6 to -1.2 %), T500 2.10-3.59 s,
-    and realisation 0 on another CPU (AVX2, not AVX-512) 537 mm (-9.0 %), 3.96 s; the diameter at
-    t = 1 s is 431-434 mm in all of them, which the test also holds (the collapse is not chaotic)."""
+    """configs/slump_flow.json at 3 mm to rest: the diameter SF 2-9 % short of Roussel & Coussot's
+    590 mm (eq. (56)), T500 between 2.1 and 2.7 s, the classes those values give, no particle across
+    the axis, the spread only growing (a run that sprays or shrinks is not a slump). Five
+    realisations (run.realisation 0-4) gave SF 553-563 mm (-6.2 to -4.6 %), T500 2.31-2.38 s, the
+    diameter at t = 1 s 431.7-432.1 mm (2 / 1.5 mm: 431.0 / 428.7 mm); the 2 mm default -2.9 %,
+    2.64 s. (At 4 and 6 mm the pile pauses near 500 mm and the at-rest test
+    stops some realisations there: 518-564 and 506-607 mm over six each, too wide for a test.)"""
     import csv
     import json
 
@@ -211,18 +211,18 @@ def test_coarse_slump_flow_spreads_to_the_yield_stress_disc(tmp_path):
     from scc_taichi.report import slump_flow_class, viscosity_class
 
     cfg = config.load(ROOT / "configs" / "slump_flow.json",
-                      ["numerics.dx=0.006", "run.render=false", "run.progress_interval=0"])
+                      ["numerics.dx=0.003", "run.render=false", "run.progress_interval=0"])
     res = app.run(cfg, str(tmp_path), log=lambda *a: None)
     s = json.loads((res.run_dir / "summary.json").read_text())
     assert s["status"] == "rest", s["message"]
-    assert -0.12 < s["SF_mm"] / 590.0 - 1.0 < 0.02, s["SF_mm"]
+    assert -0.09 < s["SF_mm"] / 590.0 - 1.0 < -0.02, s["SF_mm"]
     assert abs(s["analytic_diameter_m"] - 0.590) < 0.002
-    assert 1.8 < s["T500_s"] < 4.5, s["T500_s"]
+    assert 2.1 < s["T500_s"] < 2.7, s["T500_s"]
     assert s["slump_flow_class"] == slump_flow_class(s["SF_mm"] / 1000.0)
     assert s["viscosity_class"] == viscosity_class(s["T500_s"])
     assert s["wall_corrections"] <= 3
     rows = list(csv.DictReader(open(res.run_dir / "timeseries.csv")))
     d = np.array([float(r["diameter"]) for r in rows])
-    assert np.all(np.diff(d) > -2 * 0.006), np.diff(d).min()  # no step back of more than a particle
+    assert np.all(np.diff(d) > -2 * 0.003), np.diff(d).min()  # no step back of more than a particle
     t = np.array([float(r["time"]) for r in rows])
     assert 0.425 < np.interp(1.0, t, d) < 0.440, np.interp(1.0, t, d)

@@ -114,9 +114,9 @@ def test_check_prints_the_resolved_run_and_writes_nothing(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sets,expect", [
-    # explicit viscosity 800x beyond its bound: diverges, and the watchdog says so (a 200 Pa s mix
-    # diverges within ~500 steps, the Table 1 mix's 48.4 Pa s in ~2,500)
-    (["numerics.viscous=\"explicit\"", "numerics.viscous_dt_factor=100", "material.plastic_viscosity=200"],
+    # the explicit viscous step at a fixed dt of 3.4 ms (4 dt_CFL, 1e4 x its bound at mu_0 = 1000 mu_p):
+    # diverges within ~16 steps, and the watchdog says so (the implicit step runs this dt to 1 s)
+    (["numerics.viscous=\"explicit\"", "numerics.dt_fixed=0.0034"],
          ("NaN", "collapsed", "did not converge", "left the domain")),
     (["numerics.ppe_max_iter=2"], ("pressure CG did not converge",)),
     (["numerics.dt_min=0.009"], ("time step collapsed",)),
