@@ -500,36 +500,42 @@ class Boundary:
             mixed = 0  # a corner image across a free-slip wall and a wall of another rule
             if w2 >= 0 and not exact and (self.wrule[w1] == 0 or self.wrule[w2] == 0):
                 mixed = 1
+            u = self.st.A[k] @ (us - gs) + self.st.beta[k] + gs  # rule (16)
             if mixed:
-                # the reflection across the free-slip wall of the other wall's image field (16b)
+                # the reflection across the free-slip wall of the other wall's image field (16b), (16d)
                 xs = self.st.x[s]
                 if self.wrule[w2] == 0:  # across w1 (linear), then reflected across w2
-                    no, nf = self.normal(w1), self.normal(w2)
                     u = us + B[s] @ (self.reflect(xs, w1) - xs)
-                    u += (2.0 * (self.wv[w1] + gs).dot(no) - us.dot(no) - u.dot(no)) * no
-                    u += 2.0 * ((self.wv[w2] + gs).dot(nf) - u.dot(nf)) * nf
-                    self.st.u[k] = u
+                    u = self._normal_mirrored(u, us, self.wv[w1], gs, self.normal(w1))
+                    u = self._reflected(u, self.wv[w2], gs, self.normal(w2))
                 else:  # reflected across w1, then that field extended linearly across w2
-                    nf, no = self.normal(w1), self.normal(w2)
+                    nf = self.normal(w1)
                     R = ti.Matrix.identity(float, 2) - 2.0 * nf.outer_product(nf)
                     xc = self.reflect(xs, w1)
-                    uc = us + 2.0 * ((self.wv[w1] + gs).dot(nf) - us.dot(nf)) * nf
+                    uc = self._reflected(us, self.wv[w1], gs, nf)
                     u = uc + R @ B[s] @ R @ (self.st.x[k] - xc)
-                    u += (2.0 * (self.wv[w2] + gs).dot(no) - uc.dot(no) - u.dot(no)) * no
-                    self.st.u[k] = u
+                    u = self._normal_mirrored(u, uc, self.wv[w2], gs, self.normal(w2))
             elif k < self.st.n_fluid + self.st.n_mirror[None] and not exact:
                 u = us + B[s] @ (self.st.x[k] - self.st.x[s])
                 n1 = (self.st.x[s] - self.st.x[k]).normalized(1e-30)  # a bar's image: radial
                 v1 = ti.Vector([0.0, 0.0])
                 if w1 >= 0:
                     n1, v1 = self.normal(w1), self.wv[w1]
-                u += (2.0 * (v1 + gs).dot(n1) - us.dot(n1) - u.dot(n1)) * n1
+                u = self._normal_mirrored(u, us, v1, gs, n1)
                 if w2 >= 0:
-                    n2 = self.normal(w2)
-                    u += (2.0 * (self.wv[w2] + gs).dot(n2) - us.dot(n2) - u.dot(n2)) * n2
-                self.st.u[k] = u
-            else:
-                self.st.u[k] = self.st.A[k] @ (us - gs) + self.st.beta[k] + gs
+                    u = self._normal_mirrored(u, us, self.wv[w2], gs, self.normal(w2))
+            self.st.u[k] = u
+
+    @ti.func
+    def _normal_mirrored(self, u, u_src, v_w, gs, n):
+        """u with its normal part mirrored from the source's across a wall of velocity v_w (16b):
+        u . n <- 2 (v_w + sigma g_n) . n - u_src . n."""
+        return u + (2.0 * (v_w + gs).dot(n) - u_src.dot(n) - u.dot(n)) * n
+
+    @ti.func
+    def _reflected(self, u, v_w, gs, n):
+        """u reflected across a free-slip wall of velocity v_w: u . n <- 2 (v_w + sigma g_n) . n - u . n."""
+        return u + 2.0 * ((v_w + gs).dot(n) - u.dot(n)) * n
 
     @ti.kernel
     def images_copy_scalars(self):
