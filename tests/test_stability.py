@@ -138,22 +138,52 @@ def test_the_incremental_step_is_stable_up_to_lambda_four_thirds():
     assert growth(1.9, incremental=False) < 1 < growth(1.9)
 
 
-def test_a_smaller_step_does_not_blow_up_the_slump():
-    """configs/slump.json at 6 mm, slumping under the rising cone at t = 0.3 s, then 150 steps of the
-    fixed dt = 4^-7 dt_CFL (4e-8 s: the flow barely moves): the largest speed stays near the
-    slump's 0.6 m/s. A mode that grows per step shows here and not at the adaptive dt; the corner
-    images across the no-slip floor and the free-slip cone taking the no-slip corner rule (16)
-    while the floor's images took (16b) grew one 4 % a step: 18 m/s after 86 steps."""
+@pytest.mark.parametrize("t_start", [0.3, 0.6])
+def test_a_smaller_step_does_not_blow_up_the_slump(t_start):
+    """configs/slump.json at 6 mm, slumping under the rising cone at t = 0.3 s (spreading at 0.6 s),
+    then 150 steps of the fixed dt = 4^-7 dt_CFL (4e-8 s: the flow barely moves): the largest speed
+    stays near the slump's 0.6 m/s. A mode that grows per step shows here and not at the adaptive
+    dt; the corner images across the no-slip floor and the free-slip cone taking the no-slip corner
+    rule (16) while the floor's images took (16b) grew one 4 % a step from 0.3 s (18 m/s after 86
+    steps); without the shift's close-pair push (43) one grew from 0.6 s on particles 0.28-0.45 dx
+    apart near the floor (23.5 m/s after 150 steps)."""
     from conftest import ROOT
     from scc_taichi import config
 
     fresh_taichi()
     cfg = config.load(ROOT / "configs" / "slump.json", ["numerics.dx=0.006", "numerics.dt_min=1e-12"])
     sim = ISPH(cfg, scenes.build(cfg))
-    while sim.t < 0.3:
+    while sim.t < t_start:
         sim.step()
     dt_cfl = cfg.numerics.cfl * sim.h0 / math.sqrt(9.81 * cfg.scene.height)
     dt = 4.0 ** -7 * dt_cfl
     sim.next_dt = lambda *a: dt
     speeds = [sim.step().max_speed for _ in range(150)]
     assert max(speeds) < 1.0, (max(speeds), int(np.argmax(speeds)))
+
+
+def test_the_thin_liquid_sheet_keeps_no_clump():
+    """configs/slump.json at 4 mm with the 4 Pa s liquid (tau_y = 0, a 2 m floor): the sheet that
+    leaves the cone has near-zero pressure, where grad W -> 0 lets particles merge; the shift's
+    close-pair push (method.md eq. (43)) keeps every pair at least 0.3 dx apart (measured 0.39 dx at
+    t = 0.3 s; without the push 87 particles had a neighbour within 0.3 dx, the closest 3e-4 dx),
+    and the run goes on past 0.51 s, where a particle beside such a clump was thrown out of the
+    domain, at speeds below 2 sqrt(2 g H) (the collapse's free-fall speed, twice)."""
+    from scipy.spatial import cKDTree
+
+    from conftest import ROOT
+    from scc_taichi import config
+
+    fresh_taichi()
+    cfg = config.load(ROOT / "configs" / "slump.json", ["numerics.dx=0.004", "material.plastic_viscosity=4",
+                                                         "material.yield_stress=0", "scene.floor_half_length=2.0"])
+    sim = ISPH(cfg, scenes.build(cfg))
+    while sim.t < 0.3:
+        sim.step()
+    x = sim.state.x.to_numpy()[: sim.state.n_fluid]
+    d, _ = cKDTree(x).query(x, 2)
+    assert d[:, 1].min() > 0.3 * sim.dx, (d[:, 1].min() / sim.dx, int((d[:, 1] < 0.3 * sim.dx).sum()))
+    speeds = []
+    while sim.t < 0.7:
+        speeds.append(sim.step().max_speed)
+    assert max(speeds) < 2.0 * math.sqrt(2.0 * 9.81 * cfg.scene.height), max(speeds)

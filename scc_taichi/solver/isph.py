@@ -42,6 +42,8 @@ N_MIN_FRACTION = 0.75   # N_min as a fraction of the full lattice's neighbour co
 VISC_MAX_ITER = 2000    # the viscous CG's iteration limit
 SHIFT_A = 2.0           # A in D = A h U dt of the Fickian shift (eq. (43))
 SHIFT_MAX = 0.1         # the largest shift of a step, in dx
+SHIFT_CLOSE = 0.5       # pairs closer than this (in dx) are pushed apart by the shift
+SHIFT_B = 0.5           # the close-pair push per step, in U dt
 WAVE_FACTOR = 0.02      # C_w of the surface-wave bound dt <= C_w sqrt(h_0 / g) (eq. (49), measured on resting water)
 AXIS_R_MIN = 0.25       # axisymmetric: the radius in the 1/r terms is at least this, in dx (the wall safety
                         # net keeps particles numerics.wall_min_distance off the axis; method.md section 13)
@@ -737,19 +739,29 @@ class ISPH:
 
     @ti.kernel
     def _shift(self, dt: float, A: float, max_shift: float, near_surface: float, u_ref: float):
-        """Fickian particle shifting (eq. (43)): dr_i = -D grad C_i, D = A h U dt, grad C_i =
-        sum_k V gW_ik, U the largest speed of the step (shifting also where the flow stagnates),
+        """Fickian particle shifting with the close-pair push (eq. (43)): dr_i = -D grad C_i +
+        B U dt sum_{r_ik < r_c} (1 - r_ik / r_c) r_ik / r_ik, D = A h U dt, grad C_i = sum_k V gW_ik,
+        U the largest speed of the step (shifting also where the flow stagnates), the Fickian part
         tangential only near the free surface (div r below ``near_surface``), at most max_shift;
-        u_i is carried to the shifted position, u_i += (dr . grad) u_i."""
+        u_i is carried to the shifted position, u_i += (dr . grad) u_i. grad W vanishes as r -> 0,
+        so the Fickian part leaves a clump of near-coincident particles together; the push, over
+        the neighbours (images included) closer than r_c = SHIFT_CLOSE dx, separates it."""
         for i in range(self.state.n_fluid):
             gc = ti.Vector([0.0, 0.0])
+            sep = ti.Vector([0.0, 0.0])
+            rc = SHIFT_CLOSE * self.dx
             for k in range(self.nbrs.nn[i]):
                 gc += self.V * self.nbrs.gw[i, k]
+                rij = self.state.x[i] - self.state.x[self.nbrs.nbr[i, k]]
+                r = rij.norm()
+                if r < rc and r > 0.0:
+                    sep += (1.0 - r / rc) / r * rij
             h = self.table.h_tab[self.state.lev[i]]
             dr = -A * h * u_ref * dt * gc
             if self.state.div_r[i] < near_surface:
                 n = gc.normalized(1e-12)
                 dr -= dr.dot(n) * n
+            dr += SHIFT_B * u_ref * dt * sep
             ln = dr.norm()
             if ln > max_shift:
                 dr *= max_shift / ln
