@@ -3,6 +3,7 @@
     python -m benchmarks.stability            # both parts
     python -m benchmarks.stability mix        # the mix map: benchmarks/results/stability.{json,csv,png}
     python -m benchmarks.stability dt         # the time-step map: benchmarks/results/stability_dt.{json,csv,png}
+    python -m benchmarks.stability states     # the smallest step from many start states: results/stability_states.json
 
 1. The mix map. configs/slump.json (default numerics) over plastic viscosity mu_p x yield stress
    tau_y, each cell one run of the app (its own process, ``MIX_WORKERS`` at a time): at 4 mm the
@@ -19,6 +20,12 @@
    stays below 2 sqrt(g H); it drifted when the speed passed 2 sqrt(g H) but stayed below
    10 sqrt(g H), and diverged past that or on the watchdog. The explicit step's bound
    dt <= 0.125 rho h_0^2 / mu_0 is drawn on the map.
+3. The start states. The time-step map starts from one state; a mode that grows per step may live
+   in a particle arrangement that state does not have. The default slump (implicit step) at 6 and
+   4 mm is run adaptively through ``STATE_TIMES``; from each of those states it takes
+   ``STATE_STEPS`` steps of the smallest dt of the map (4^-7 dt_CFL: the flow barely moves), and
+   the growth is the largest speed over them against the state's; the state is put back and the
+   run goes on adaptively. A state ``grows`` past a factor ``GROWS``: a mode grows there per step.
 """
 import csv
 import math
@@ -44,6 +51,10 @@ T_START = 0.3
 STEPS = 300
 MULTIPLES = [4.0**k for k in range(-7, 2)]   # 6e-5 ... 4 x the CFL step
 RATIOS = [1.0, 10.0, 100.0, 1000.0]
+STATE_DX = [0.006, 0.004]
+STATE_TIMES = [0.2, 0.25, 0.28, 0.3, 0.32, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7, 0.8]
+STATE_STEPS = 120
+GROWS = 10.0
 
 
 def _cfg(extra=()):
@@ -221,11 +232,56 @@ def main_mix():
 
 def main(argv=None):
     argv = list(argv or [])
-    parts = argv or ["mix", "dt"]
+    parts = argv or ["mix", "dt", "states"]
     if "mix" in parts:
         main_mix()
     if "dt" in parts:
         main_dt()
+    if "states" in parts:
+        main_states()
+
+
+def states(dx: float) -> list[dict]:
+    """The smallest step of the map from each of STATE_TIMES (part 3 of the module's docstring)."""
+    from scc_taichi import config, scenes
+    from scc_taichi.solver import ISPH, SolverError
+
+    cfg = config.load(CONFIG, [f"numerics.dx={dx}", "numerics.dt_min=1e-12"])
+    sim = ISPH(cfg, scenes.build(cfg))
+    dt = MULTIPLES[0] * cfg.numerics.cfl * sim.h0 / math.sqrt(9.81 * cfg.scene.height)
+    adaptive = sim.next_dt
+    rows = []
+    for t_state in STATE_TIMES:
+        while sim.t < t_state:
+            sim.step()
+        snap, t0, n0, dt0, u0 = sim.snapshot(), sim.t, sim.step_count, sim.dt, sim.last.max_speed
+        order = np.argsort(snap["pid"])
+        sim.next_dt, sim.dt = (lambda *a: dt), dt
+        top, why = 0.0, ""
+        try:
+            for _ in range(STATE_STEPS):
+                top = max(top, sim.step().max_speed)
+        except SolverError as e:
+            why, top = str(e).split(" at t =")[0], math.inf
+        g = top / u0
+        rows.append({"dx_mm": dx * 1e3, "t_s": t0, "speed_m_s": u0, "growth": g, "grows": g > GROWS, "failure": why})
+        sim.state.load(snap["x"][order], snap["u"][order], snap["p"][order])
+        sim.t, sim.step_count, sim.dt, sim.next_dt = t0, n0, dt0, adaptive
+    return rows
+
+
+def main_states():
+    from scc_taichi import runtime
+
+    runtime.init("cpu", "f32")
+    t0 = time.perf_counter()
+    rows = [r for dx in STATE_DX for r in states(dx)]
+    print(table(rows, ["dx_mm", "t_s", "speed_m_s", "growth", "grows", "failure"]))
+    for dx in STATE_DX:
+        g = [r for r in rows if r["dx_mm"] == dx * 1e3]
+        print(f"  {dx * 1e3:g} mm: {sum(r['grows'] for r in g)} of {len(g)} states grow past {GROWS:g}x in {STATE_STEPS} "
+              f"steps of {MULTIPLES[0]:.3g} dt_CFL")
+    print(f"written: {write('stability_states', {'machine': machine(), 'steps': STATE_STEPS, 'dt_over_cfl': MULTIPLES[0], 'grows_past': GROWS, 'rows': rows, 'wall_s': time.perf_counter() - t0})}")
 
 
 def main_dt():

@@ -40,7 +40,7 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("h_max_over_h0", 1.12, float, "-", "largest smoothing length h_max / h_0", lo=1.0, hi=2.0),
         P("free_surface_div_r", 1.5, float, "-",
           "a particle is on the free surface when div r < this (2 inside, 2D)", lo=0.5, hi=1.95),
-        P("free_surface_blend", 0.0, float, "-",
+        P("free_surface_blend", 0.15, float, "-",
           "blend the PPE's free-surface rows in over this width in div r below free_surface_div_r and "
           "over the scan cone's edge (0 = off: p = 0 on a flagged particle, the paper): a particle's "
           "pressure follows its surroundings instead of jumping when its flag flips", lo=0.0, hi=0.5),
