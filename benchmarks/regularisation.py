@@ -35,12 +35,14 @@ def one(label, config, sets, ratio):
     key = "diameter" if "SF_mm" in s else "spread"
     t = [float(r["time"]) for r in rows]
     d = [float(r[key]) for r in rows]
-    k = next(i for i, ti in enumerate(t) if ti >= t[-1] - RATE_WINDOW)
-    rate = (d[-1] - d[k]) / max(t[-1] - t[k], 1e-9)
+    rate = None  # over the last RATE_WINDOW s of a run at least 3 windows long (a short run's window is its collapse)
+    if t[-1] >= 3 * RATE_WINDOW:
+        k = next(i for i, ti in enumerate(t) if ti >= t[-1] - RATE_WINDOW)
+        rate = 1e3 * (d[-1] - d[k]) / (t[-1] - t[k])
     spread = s["SF_mm"] / 1e3 if "SF_mm" in s else s["final_spread_m"]
     diff = s["diameter_relative_difference"] if "SF_mm" in s else s["spread_relative_difference"]
     return {"case": label, "mu0_ratio": ratio, "status": s["status"], "t_s": s["time_s"], "steps": s["steps"],
-            "spread_m": spread, "difference": diff, "rate_mm_per_s": 1e3 * rate,
+            "spread_m": spread, "difference": diff, "rate_mm_per_s": rate,
             "T500_s": s.get("T500_s"), "wall_corrections": s["wall_corrections"], "wall_s": s["wall_time_s"]}
 
 
@@ -57,7 +59,7 @@ def main(argv=None):
             r["change_from_previous"] = (r["spread_m"] / case[-1]["spread_m"] - 1.0) if case else None
             case.append(r)
             print(f"  {label}, mu_0 = {ratio:g} mu_p: {r['status']} at {r['t_s']:.1f} s, {r['spread_m']:.4f} m "
-                  f"({100 * r['difference']:+.1f} %), {r['rate_mm_per_s']:.2f} mm/s over the last {RATE_WINDOW:g} s, "
+                  f"({100 * r['difference']:+.1f} %), {r['rate_mm_per_s']} mm/s over the last {RATE_WINDOW:g} s, "
                   f"{r['wall_s']:.0f} s wall", flush=True)
         rows += case
     print(table(rows, ["case", "mu0_ratio", "status", "t_s", "steps", "spread_m", "difference", "change_from_previous",
