@@ -500,7 +500,7 @@ class Boundary:
             mixed = 0  # a corner image across a free-slip wall and a wall of another rule
             if w2 >= 0 and not exact and (self.wrule[w1] == 0 or self.wrule[w2] == 0):
                 mixed = 1
-            u = self.st.A[k] @ (us - gs) + self.st.beta[k] + gs  # rule (16)
+            u = ti.Vector([0.0, 0.0])
             if mixed:
                 # the reflection across the free-slip wall of the other wall's image field (16b), (16d)
                 xs = self.st.x[s]
@@ -524,6 +524,8 @@ class Boundary:
                 u = self._normal_mirrored(u, us, v1, gs, n1)
                 if w2 >= 0:
                     u = self._normal_mirrored(u, us, self.wv[w2], gs, self.normal(w2))
+            else:
+                u = self.st.A[k] @ (us - gs) + self.st.beta[k] + gs  # rule (16)
             self.st.u[k] = u
 
     @ti.func
