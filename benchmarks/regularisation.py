@@ -13,6 +13,7 @@ simulated seconds; per case, the spread's change from one mu_0 to the next.
 import csv
 import sys
 import time
+from pathlib import Path
 
 from ._common import ROOT, machine, table, write
 
@@ -25,25 +26,22 @@ RATE_WINDOW = 5.0   # s
 
 
 def one(label, config, sets, ratio):
-    from scc_taichi import app, config as cfgmod
+    """One run (benchmarks.slump_flow.one, VTK off) and its spreading rate from the run's time series."""
+    from .slump_flow import one as run_one
 
-    cfg = cfgmod.load(ROOT / "configs" / config, ["run.render=false", "run.progress_interval=0",
-                                                   "run.vtk_interval=0", f"material.mu0_ratio={ratio:g}", *sets])
-    res = app.run(cfg, str(ROOT / "outputs" / "benchmarks"), log=lambda *a: None)
-    s = res.summary
-    rows = list(csv.DictReader(open(res.run_dir / "timeseries.csv")))
-    key = "diameter" if "SF_mm" in s else "spread"
-    t = [float(r["time"]) for r in rows]
-    d = [float(r[key]) for r in rows]
+    r = run_one(config, extra=["run.vtk_interval=0", f"material.mu0_ratio={ratio:g}", *sets])
+    rows = list(csv.DictReader(open(Path(r["run_dir"]) / "timeseries.csv")))
+    key = "diameter" if "SF_mm" in r else "spread"
+    t = [float(row["time"]) for row in rows]
+    d = [float(row[key]) for row in rows]
     rate = None  # over the last RATE_WINDOW s of a run at least 3 windows long (a short run's window is its collapse)
     if t[-1] >= 3 * RATE_WINDOW:
         k = next(i for i, ti in enumerate(t) if ti >= t[-1] - RATE_WINDOW)
         rate = 1e3 * (d[-1] - d[k]) / (t[-1] - t[k])
-    spread = s["SF_mm"] / 1e3 if "SF_mm" in s else s["final_spread_m"]
-    diff = s["diameter_relative_difference"] if "SF_mm" in s else s["spread_relative_difference"]
-    return {"case": label, "mu0_ratio": ratio, "status": s["status"], "t_s": s["time_s"], "steps": s["steps"],
-            "spread_m": spread, "difference": diff, "rate_mm_per_s": rate,
-            "T500_s": s.get("T500_s"), "wall_corrections": s["wall_corrections"], "wall_s": s["wall_time_s"]}
+    spread = r["SF_mm"] / 1e3 if "SF_mm" in r else r["final_spread_m"]
+    return {"case": label, "mu0_ratio": ratio, "status": r["status"], "t_s": r["t_end_s"], "steps": r["steps"],
+            "spread_m": spread, "difference": r["rel_diff"], "rate_mm_per_s": rate,
+            "T500_s": r["T500_s"], "wall_corrections": r["wall_corrections"], "wall_s": r["wall_s"]}
 
 
 def main(argv=None):
