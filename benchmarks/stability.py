@@ -74,6 +74,13 @@ def start_state():
     return sim.snapshot(), sim.t
 
 
+def _reload(sim, snap):
+    """The fluid of a snapshot back into the solver, in particle-id order (positions, velocities,
+    pressures; the image slots cleared)."""
+    order = np.argsort(snap["pid"])
+    sim.state.load(snap["x"][order], snap["u"][order], snap["p"][order])
+
+
 def group(snap, t0, viscous, ratio, dt_cfl, u_ref):
     """Every multiple for one (viscous step, mu_0/mu_p): one solver (its kernels compile once),
     reset to the start state for each time step."""
@@ -82,12 +89,11 @@ def group(snap, t0, viscous, ratio, dt_cfl, u_ref):
 
     cfg = _cfg([f"numerics.viscous={viscous}", f"material.mu0_ratio={ratio}", "numerics.dt_min=1e-12"])
     sim = ISPH(cfg, scenes.build(cfg))
-    order = np.argsort(snap["pid"])
     bound = sim.viscous_bound(sim.mu0)
     rows = []
     for multiple in MULTIPLES:
         dt = multiple * dt_cfl
-        sim.state.load(snap["x"][order], snap["u"][order], snap["p"][order])
+        _reload(sim, snap)
         sim.t, sim.step_count, sim.dt, sim.wall_corrections = t0, 0, dt, 0
         sim.next_dt = lambda *a, dt=dt: dt  # the fixed step of numerics.dt_fixed, without a new solver
         why, max_u, outcome = "", 0.0, "stable"
@@ -255,7 +261,6 @@ def states(dx: float) -> list[dict]:
         while sim.t < t_state:
             sim.step()
         snap, t0, n0, dt0, u0 = sim.snapshot(), sim.t, sim.step_count, sim.dt, sim.last.max_speed
-        order = np.argsort(snap["pid"])
         sim.next_dt, sim.dt = (lambda *a: dt), dt
         top, why = 0.0, ""
         try:
@@ -265,7 +270,7 @@ def states(dx: float) -> list[dict]:
             why, top = str(e).split(" at t =")[0], math.inf
         g = top / u0
         rows.append({"dx_mm": dx * 1e3, "t_s": t0, "speed_m_s": u0, "growth": g, "grows": g > GROWS, "failure": why})
-        sim.state.load(snap["x"][order], snap["u"][order], snap["p"][order])
+        _reload(sim, snap)
         sim.t, sim.step_count, sim.dt, sim.next_dt = t0, n0, dt0, adaptive
     return rows
 
