@@ -61,9 +61,10 @@ def test_coarse_slump_end_to_end(tmp_path):
     assert s["T500_s"] is not None and 0.1 < s["T500_s"] < 3.0
     assert s["spread_relative_difference"] == pytest.approx((spread[-1] - 1.2363) / 1.2363, abs=2e-3)
     # the 6 mm pile stops short of the analytic plane spread where the 1 mm/s rest test catches it in
-    # a pause of its creep: realisations 0-3 (run.realisation) -4.8 / -6.6 / -6.8 / -12.6 %; past
-    # the analytic value or 15 % short is not this pile (the accuracy of the slump is tested at 3 mm
-    # in the axisymmetric test, test_axisym.py)
+    # a pause of its creep: realisation 0 (this test) -8.7 %, realisations 1-3 (run.realisation)
+    # -7.2 / -15.1 / -8.3 % (realisation 2 stopped in the pause at 11.9 s); past the analytic value
+    # or 15 % short is not realisation 0's pile (the accuracy of the slump is tested at 3 mm in the
+    # axisymmetric test, test_axisym.py)
     assert -0.15 < s["spread_relative_difference"] < 0.001
     resolved = json.loads((d / "config.json").read_text())
     assert resolved["numerics"]["dx"] == dx and resolved["material"]["yield_stress"] == 56.3

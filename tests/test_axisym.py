@@ -199,10 +199,10 @@ def test_coarse_slump_flow_spreads_to_the_yield_stress_disc(tmp_path):
     """configs/slump_flow.json at 3 mm to rest: the diameter SF 2-9 % short of Roussel & Coussot's
     590 mm (eq. (56)), T500 between 2.1 and 2.7 s, the classes those values give, no particle across
     the axis, the spread only growing (a run that sprays or shrinks is not a slump). Five
-    realisations (run.realisation 0-4) gave SF 553-563 mm (-6.2 to -4.6 %), T500 2.31-2.38 s, the
-    diameter at t = 1 s 431.7-432.1 mm (2 / 1.5 mm: 431.0 / 428.7 mm); the 2 mm default -2.9 %,
-    2.64 s. (At 4 and 6 mm the pile pauses near 500 mm and the at-rest test
-    stops some realisations there: 518-564 and 506-607 mm over six each, too wide for a test.)"""
+    realisations (run.realisation 0-4) gave SF 565-571 mm (-4.2 to -3.1 %), T500 2.33-2.59 s;
+    realisation 0's diameter at t = 1 s 435 mm (2 / 1.5 mm: 429 / 428 mm); the 2 mm default -2.6 %,
+    2.44 s. (At 4 and 6 mm the pile pauses near 500 mm and the at-rest test can stop a realisation
+    there: an earlier build gave 518-564 and 506-607 mm over six each, too wide for a test.)"""
     import csv
     import json
 
