@@ -5,6 +5,7 @@ yield-stress layer.
     python -m benchmarks.lbox [--config lbox_coarse] [--repeats 3] [--workers 2] [--dx 0.004]
     python -m benchmarks.lbox --from outputs/sweeps/lbox_coarse_bars_<stamp> [...]   # tabulate finished sweeps
     python -m benchmarks.lbox --config lbox --repeats 1                  # the 2 mm configs: lbox_lbox.json
+    python -m benchmarks.lbox --series                                   # PL and T400 against dx, from those files
 
 The cases are a sweep (scc_taichi.sweep: scene.bars = 0, 2, 3 and ``repeats`` realisations,
 run.realisation = 0 .. N-1) on a LocalCluster, each run to rest on its levels (front, H1 and H2:
@@ -13,7 +14,9 @@ case's mean and standard deviation; lbox_<config>[_<dx>mm].json for another conf
 resting free surfaces against the static layer h^2 = H2^2 + 2 tau_y (x_end - x) / (rho g), the
 yield-stress solution through the depth at the end wall) and each case's static prediction
 (:func:`static_levels`: H1, H2 and PL of a resting yield-stress layer of the hopper's area), and
-prints the table."""
+prints the table. ``--series`` reads the finished results of each resolution (lbox.json at 4 mm,
+lbox_lbox_<dx>mm.json, lbox_lbox.json at 2 mm) and writes lbox_series.json and lbox_series.png: PL
+(mean and sd of the realisations) and T400 against dx per bar count, with the static layer's PL."""
 import argparse
 import json
 import sys
@@ -27,12 +30,12 @@ from ._common import RESULTS, ROOT, machine, table, write
 BARS = [0, 2, 3]
 
 
-def run_sweep(base: str, repeats: int, workers, dx) -> Path:
+def run_sweep(base: str, repeats: int, workers, dx, bars=None, extra=()) -> Path:
     from scc_taichi import sweep
 
-    sets = ["run.vtk_interval=0"] + ([f"numerics.dx={dx}"] if dx else [])
+    sets = ["run.vtk_interval=0"] + ([f"numerics.dx={dx}"] if dx else []) + list(extra)
     spec = {"base": str(ROOT / "configs" / f"{base}.json"), "set": sets,
-            "axes": [{"key": "scene.bars", "values": BARS}], "repeats": repeats,
+            "axes": [{"key": "scene.bars", "values": bars or BARS}], "repeats": repeats,
             "output_dir": str(ROOT / "outputs" / "sweeps"), "name": f"{base}_bars"}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "lbox_sweep.json"
@@ -152,17 +155,87 @@ def plot(runs: list[dict], path: Path) -> Path:
     return save_figure(fig, path)
 
 
+SERIES = [("lbox", 4.0), ("lbox_lbox_2.8mm", 2.8), ("lbox_lbox", 2.0), ("lbox_lbox_1.5mm", 1.5)]
+
+
+def series() -> dict:
+    """Each bar count's PL, T400, apparent tau_y and put-back count at every resolution on file,
+    and the change from the next coarser one."""
+    rows = []
+    for name, dx in SERIES:
+        path = RESULTS / f"{name}.json"
+        if not path.exists():
+            continue
+        for c in json.loads(path.read_text())["cases"]:
+            rows.append({"bars": c["bars"], "dx_mm": dx, "runs": c["runs"], "at_rest": c["at_rest"],
+                         "PL": c["PL"], "PL_sd": c["PL_sd"], "PL_static": c["static"]["PL"],
+                         "T200_s": c["T200_s"], "T400_s": c["T400_s"], "T400_s_sd": c["T400_s_sd"],
+                         "apparent_tau_y_Pa": c["apparent_tau_y_Pa"],
+                         "wall_corrections_max": c["wall_corrections_range"][1], "wall_s": c["wall_s"]})
+    for b in BARS:
+        prev = None
+        for r in (r for r in rows if r["bars"] == b):
+            r["dPL"] = r["PL"] - prev["PL"] if prev else None
+            r["dT400_s"] = r["T400_s"] - prev["T400_s"] if prev and r["T400_s"] and prev["T400_s"] else None
+            prev = r
+    return {"machine": machine(), "rows": rows}
+
+
+def plot_series(rows: list[dict], path: Path) -> Path:
+    from scc_taichi.metrics import figure, save_figure
+
+    fig, a = figure((12, 4.2))
+    a.remove()
+    a, b = fig.add_subplot(121), fig.add_subplot(122)
+    for bars in BARS:
+        rs = [r for r in rows if r["bars"] == bars]
+        if not rs:
+            continue
+        dx = [r["dx_mm"] for r in rs]
+        a.errorbar(dx, [r["PL"] for r in rs], yerr=[r["PL_sd"] or 0 for r in rs], fmt="o-", color=f"C{bars}",
+                   capsize=3, label=f"{bars} bars")
+        a.axhline(rs[0]["PL_static"], color=f"C{bars}", ls="--", lw=1)
+        b.errorbar(dx, [r["T400_s"] for r in rs], yerr=[r["T400_s_sd"] or 0 for r in rs], fmt="o-",
+                   color=f"C{bars}", capsize=3, label=f"{bars} bars")
+    a.set_xlabel("dx [mm]")
+    a.set_ylabel("PL = H2 / H1 (mean +- sd of the realisations)")
+    a.set_title("PL against resolution (dashed: the static layer)")
+    b.set_xlabel("dx [mm]")
+    b.set_ylabel("T400 [s]")
+    b.set_title("T400 against resolution")
+    for ax in (a, b):
+        ax.invert_xaxis()
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="lbox_coarse")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--dx", type=float, default=None)
+    ap.add_argument("--bars", type=int, nargs="+", choices=BARS, default=None, help="only these bar counts")
+    ap.add_argument("--set", dest="sets", action="append", default=[],
+                    help="a further config override for every run (a study: numerics.dt_max=0.002); needs --tag")
+    ap.add_argument("--tag", default="", help="suffix of the result files of a study run with --set")
     ap.add_argument("--from", dest="folders", nargs="+", default=None,
                     help="finished sweep folders to tabulate together (e.g. more realisations of the same cases)")
+    ap.add_argument("--series", action="store_true",
+                    help="tabulate and plot the finished resolutions on file (lbox_series.json / .png)")
     args = ap.parse_args(argv)
+    if args.sets and not args.tag:
+        ap.error("--set needs --tag (the study's result files must not replace the benchmark's)")
+    if args.series:
+        out = series()
+        print(table(out["rows"], ["bars", "dx_mm", "runs", "at_rest", "PL", "PL_sd", "dPL", "PL_static", "T200_s",
+                                  "T400_s", "dT400_s", "apparent_tau_y_Pa", "wall_corrections_max", "wall_s"]))
+        png = plot_series(out["rows"], RESULTS / "lbox_series.png")
+        print(f"written: {write('lbox_series', out)}, {png}")
+        return
     folders = [Path(f) for f in args.folders] if args.folders else [run_sweep(args.config, args.repeats, args.workers,
-                                                                               args.dx)]
+                                                                               args.dx, args.bars, args.sets)]
     runs = sorted((r for f in folders for r in runs_of(f)), key=lambda r: (BARS.index(r["bars"]), r["realisation"]))
     per_case = cases(runs)
     cols = ["bars", "realisation", "status", "t_s", "steps", "wall_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s",
@@ -177,6 +250,7 @@ def main(argv=None):
               f"(bar step {c['static']['bar_step_mm']:.2f} mm)")
     # lbox.json / lbox.png for the default (lbox_coarse at its dx); lbox_<config>[_<dx>mm] otherwise
     name = "lbox" + ("" if args.config == "lbox_coarse" else f"_{args.config}") + (f"_{1e3 * args.dx:g}mm" if args.dx else "")
+    name += f"_{args.tag}" if args.tag else ""
     png = plot(runs, RESULTS / f"{name}.png")
     print(f"written: {write(name, {'machine': machine(), 'sweeps': [str(f) for f in folders], 'cases': per_case, 'runs': runs})}, {png}")
 

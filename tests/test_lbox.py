@@ -205,10 +205,11 @@ def test_lbox_run_folder_and_the_gate_and_bars_in_the_frames(tmp_path):
 @pytest.mark.slow
 def test_the_lbox_rests_when_its_levels_do_not_when_its_front_does(tmp_path):
     """The reduced box (5 mm, 2 bars; the L-box configs' at-rest test: 0.2 mm/s over 2 s): the front
-    reaches the end wall at ~3 s and stands still from 4 s, while H1 falls and H2 rises for ten
-    seconds more (PL 0.40 at 4 s, 0.53 at 8 s, 0.59 at 17 s, measured). A front-only test stopped it
-    by ~6 s; the levels hold it to ~17 s (the 4 mm box: 3.9 s against 11.9-14.9 s, apparent yield
-    stress 89 against 59-64 Pa, docs/benchmarks.md)."""
+    reaches the end wall at ~3.5 s and stands still from 4 s, while H1 falls and H2 rises for ten
+    seconds more (at rest at 13.9 s with PL 0.59, measured). A front-only test stopped it by ~6 s;
+    the levels hold it to ~14 s (the 4 mm box: 3.9 s against 11.9-14.9 s, apparent yield stress 89
+    against 59-64 Pa, docs/benchmarks.md). Under the gravity force bound (the L-box configs') the
+    safety net puts back none."""
     from scc_taichi import app
 
     cfg = config.load(ROOT / "configs" / "lbox_coarse.json",
@@ -219,4 +220,4 @@ def test_the_lbox_rests_when_its_levels_do_not_when_its_front_does(tmp_path):
     assert s["reached_end"] and s["reached_end_s"] < 4.0
     assert s["time_s"] > 10.0  # the levels, not the front, decided
     assert 0.5 <= s["passing_ratio_PL"] <= 0.7
-    assert s["wall_corrections"] <= 30
+    assert s["wall_corrections"] == 0  # the safety net did not fire
