@@ -155,7 +155,15 @@ def plot(runs: list[dict], path: Path) -> Path:
     return save_figure(fig, path)
 
 
-SERIES = [("lbox", 4.0), ("lbox_lbox_2.8mm", 2.8), ("lbox_lbox", 2.0), ("lbox_lbox_1.5mm", 1.5)]
+def result_name(config: str, dx=None, tag: str = "") -> str:
+    """lbox for the default (lbox_coarse at its dx); lbox_<config>[_<dx>mm][_<tag>] otherwise."""
+    return ("lbox" + ("" if config == "lbox_coarse" else f"_{config}") + (f"_{1e3 * dx:g}mm" if dx else "")
+            + (f"_{tag}" if tag else ""))
+
+
+# the resolutions of the series: (result file, dx in mm)
+SERIES = [(result_name("lbox_coarse"), 4.0), (result_name("lbox", 0.0028), 2.8), (result_name("lbox"), 2.0),
+          (result_name("lbox", 0.0015), 1.5)]
 
 
 def series() -> dict:
@@ -248,9 +256,7 @@ def main(argv=None):
               f"{c['wall_corrections_range'][1]:.0f}, at rest at {c['t_s_range'][0]:.1f}-{c['t_s_range'][1]:.1f} s; "
               f"static layer: H1 {c['static']['H1_mm']:.1f} mm, H2 {c['static']['H2_mm']:.1f} mm, PL {c['static']['PL']:.3f} "
               f"(bar step {c['static']['bar_step_mm']:.2f} mm)")
-    # lbox.json / lbox.png for the default (lbox_coarse at its dx); lbox_<config>[_<dx>mm] otherwise
-    name = "lbox" + ("" if args.config == "lbox_coarse" else f"_{args.config}") + (f"_{1e3 * args.dx:g}mm" if args.dx else "")
-    name += f"_{args.tag}" if args.tag else ""
+    name = result_name(args.config, args.dx, args.tag)
     png = plot(runs, RESULTS / f"{name}.png")
     print(f"written: {write(name, {'machine': machine(), 'sweeps': [str(f) for f in folders], 'cases': per_case, 'runs': runs})}, {png}")
 
