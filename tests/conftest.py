@@ -3,6 +3,7 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,3 +40,19 @@ def make_config(scene: dict, material: dict | None = None, numerics: dict | None
 WATER = {"density": 1000.0, "plastic_viscosity": 1e-3, "yield_stress": 0.0}
 TABLE1 = {"density": 2380.0, "plastic_viscosity": 48.4, "yield_stress": 56.3}
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+def cross_shear_flow(s, wall: float, stress_slope: float, mu_p: float, tau_y: float, mu0: float):
+    """Steady velocity [m/s] at distance |s| from the centre of a channel (plates) or pipe of the
+    Cross model itself (method.md eq. (5), not its Bingham limit), no slip at |s| = wall, under the
+    shear stress stress_slope |s| [Pa] (plates: rho G; pipe: rho G / 2): gammadot(s) from
+    mu_eff(gammadot) gammadot = stress_slope s, u its integral from the wall."""
+    from scipy.optimize import brentq
+
+    from scc_taichi.rheology import cross_np
+
+    ss = np.linspace(0.0, wall, 2001)
+    gd = np.array([0.0] + [brentq(lambda g, t=stress_slope * x: float(cross_np(g, mu_p, tau_y, mu0)) * g - t,
+                                  0.0, 1e6) for x in ss[1:]])
+    u = np.concatenate([[0.0], np.cumsum(0.5 * (gd[1:] + gd[:-1]) * np.diff(ss))])
+    return np.interp(np.abs(s), ss, u[-1] - u)

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import TABLE1, WATER, fresh_taichi, make_config
+from conftest import TABLE1, WATER, cross_shear_flow, fresh_taichi, make_config
 from scc_taichi import scenes
 from scc_taichi.solver import ISPH
 
@@ -337,17 +337,41 @@ def test_bingham_plates_steady_profile():
     snap = _run(sim, 1.0, inside)
     assert sim.wall_corrections == 0
     y, u = snap["x"][:, 1], snap["u"][:, 0]
-    ue = _bingham_profile(y, H, rho, G, mu_p, tau_y)
+    # against the Cross model's own plates flow (the discretisation's error; measured L2 2.3 %, the
+    # plug 3.0 % fast) and its Bingham limit (2.9 %; the regularisation's creep adds 0.8 % to the plug)
+    ue = cross_shear_flow(y, H, rho * G, mu_p, tau_y, 1000.0 * mu_p)
     l2 = math.sqrt(np.mean((u - ue) ** 2) / np.mean(ue**2))
     assert l2 < 0.03, l2
+    ub = _bingham_profile(y, H, rho, G, mu_p, tau_y)
+    assert math.sqrt(np.mean((u - ub) ** 2) / np.mean(ub**2)) < 0.04
     assert np.abs(snap["u"][:, 1]).max() < 1e-3 * ue.max()
-    # plug: where the shear rate is below 0.05 1/s (Bingham: zero inside, (rho G |y| - tau_y)/mu_p
-    # outside, so the exact edge of that set is y0 + 0.05 mu_p / (rho G))
-    gd = snap["gammadot"]
-    plug = np.abs(y[gd < 0.05]).max()
-    plug_exact = tau_y / (rho * G) + 0.05 * mu_p / (rho * G)
-    assert abs(plug - plug_exact) < 1.5 * dx, (plug, plug_exact)
-    assert abs(plug_exact - 0.4 * H) < 0.1 * H
+    # the plug and the shear layer, 3 dx (about the kernel's 3h) either side of the plug's edge y0
+    # (the shear rate is a kernel average, which smears the kink there): the plug's core below
+    # 0.05 1/s (measured 0.010), the layer's rate within 10 % of the Bingham (rho G |y| - tau_y) / mu_p
+    # (measured -1.0 to +4.3 %; the arithmetic pair mean, stiffer beside the plug: -13 %)
+    gd, y0 = snap["gammadot"], tau_y / (rho * G)
+    assert gd[np.abs(y) < y0 - 3 * dx].max() < 0.05
+    layer = np.abs(y) > y0 + 3 * dx
+    exact = (rho * G * np.abs(y[layer]) - tau_y) / mu_p
+    assert np.abs(gd[layer] / exact - 1.0).max() < 0.10, np.abs(gd[layer] / exact - 1.0).max()
+
+
+@pytest.mark.parametrize("mu0_ratio", [1e3, 1e4])
+def test_bingham_plates_near_yield(mu0_ratio):
+    """A shear layer 5 dx thick beside a plug 0.8 of the gap (the state of a pile or an L-box layer
+    about to stop): the flow rate within 10 % of the Cross model's own plates solution at both
+    mu_0. The pair viscosity (eq. (24b)) decides it: measured 1.049 / 1.072 of the exact mean
+    velocity at mu_0 = 10^3 / 10^4 mu_p with the harmonic mean; the arithmetic mean, which gives
+    the yielded particle next to the plug half the plug's viscosity, 0.760 / 0.491."""
+    H, dx = 0.025, 0.001
+    rho, mu_p, tau_y = TABLE1["density"], TABLE1["plastic_viscosity"], TABLE1["yield_stress"]
+    G = tau_y / (0.8 * H) / rho
+    cfg = make_config({"type": "plates", "gap": 2 * H, "length": 0.02, "body_force": G},
+                      dict(TABLE1, mu0_ratio=mu0_ratio), {"dx": dx, "wall_velocity": "no_slip"})
+    snap = _run(_sim(cfg), 0.5)
+    y, u = snap["x"][:, 1], snap["u"][:, 0]
+    ue = cross_shear_flow(y, H, rho * G, mu_p, tau_y, mu0_ratio * mu_p)
+    assert u.mean() / ue.mean() == pytest.approx(1.0, abs=0.10), u.mean() / ue.mean()
 
 
 def test_explicit_viscosity_respects_its_bound():

@@ -27,7 +27,7 @@ import taichi as ti
 from .. import kernels as K
 from ..boundary import Boundary, image_capacity
 from ..neighbors import NeighbourSearch
-from ..rheology import cross, shear_rate
+from ..rheology import cross, pair_viscosity, shear_rate
 from ..state import ParticleState, np_real
 from .cg import CG
 from .policy import PreconditionerPolicy
@@ -433,7 +433,7 @@ class ISPH:
 
     @ti.func
     def _assemble_viscous_f(self, dt, shift):
-        """w_ik = -dt m (mu_i + mu_k) F_ik / rho^2 ; b_i = u*_i + sum_k w_ik (constant part of u_k)
+        """w_ik = -2 dt m mu_ik F_ik / rho^2, mu_ik the pair's harmonic mean (eq. (24b)); b_i = u*_i + sum_k w_ik (constant part of u_k)
         (eq. (27)); axisymmetric: the rows of eq. (53). Initial guess x = u^n + dt a^{n-1}: the velocity the last step's acceleration
         predicts. At mu_0 the system is stiff (dt mu_0 / (rho h^2) ~ 1e5) and u** is close to
         u^{n+1}, not to u* (which carries the whole dt (g - grad p / rho) the viscous stress
@@ -459,11 +459,11 @@ class ISPH:
             for k in range(self.nbrs.nn[i]):
                 j = self.nbrs.nbr[i, k]
                 w = 0.0
+                mu_ij = pair_viscosity(self.state.mu[i], self.state.mu[j])
                 if ti.static(self.axi):
-                    w = c * self.state.vol[i] * (ri * self.state.mu[i] + self._rad(j) * self.state.mu[j]) \
-                        * self.nbrs.F[i, k]
+                    w = c * self.state.vol[i] * (ri + self._rad(j)) * mu_ij * self.nbrs.F[i, k]
                 else:
-                    w = c * (self.state.mu[i] + self.state.mu[j]) * self.nbrs.F[i, k]
+                    w = c * 2.0 * mu_ij * self.nbrs.F[i, k]
                 op.w[i, k] = w
                 if j >= nf:
                     b += w * self.img_c[j - nf]
