@@ -61,10 +61,10 @@ def test_coarse_slump_end_to_end(tmp_path):
     assert s["T500_s"] is not None and 0.1 < s["T500_s"] < 3.0
     assert s["spread_relative_difference"] == pytest.approx((spread[-1] - 1.2363) / 1.2363, abs=2e-3)
     # the 6 mm pile stops short of the analytic plane spread where the 1 mm/s rest test catches it in
-    # a pause of its creep: realisation 0 (this test) -8.7 %, realisations 1-3 (run.realisation)
-    # -7.2 / -15.1 / -8.3 % (realisation 2 stopped in the pause at 11.9 s); past the analytic value
-    # or 15 % short is not realisation 0's pile (the accuracy of the slump is tested at 3 mm in the
-    # axisymmetric test, test_axisym.py)
+    # a pause of its creep: realisation 0 (this test) -10.1 % at 15.8 s, realisations 1-3
+    # (run.realisation) -5.1 / -7.7 / -6.8 % at 28.9 / 24.4 / 21.0 s (an earlier build stopped one
+    # realisation in the pause at -15.1 %); past the analytic value or 15 % short is not the pile
+    # (the accuracy of the slump is tested at 3 mm in the axisymmetric test, test_axisym.py)
     assert -0.15 < s["spread_relative_difference"] < 0.001
     resolved = json.loads((d / "config.json").read_text())
     assert resolved["numerics"]["dx"] == dx and resolved["material"]["yield_stress"] == 56.3
