@@ -56,3 +56,16 @@ def cross_shear_flow(s, wall: float, stress_slope: float, mu_p: float, tau_y: fl
                                   0.0, 1e6) for x in ss[1:]])
     u = np.concatenate([[0.0], np.cumsum(0.5 * (gd[1:] + gd[:-1]) * np.diff(ss))])
     return np.interp(np.abs(s), ss, u[-1] - u)
+
+
+def assert_plug_and_shear_layer(s, gammadot, stress_slope: float, mu_p: float, tau_y: float, dx: float):
+    """The steady plates or pipe flow's shear rate (the shear stress stress_slope |s|, as in
+    :func:`cross_shear_flow`) 3 dx either side of the plug's edge s_p = tau_y / stress_slope (about
+    the kernel's 3h: the kernel-averaged shear rate smears the kink there): the plug's core below
+    0.05 1/s, the sheared layer within 10 % of the Bingham rate (stress_slope |s| - tau_y) / mu_p."""
+    s = np.abs(s)
+    edge = tau_y / stress_slope
+    assert gammadot[s < edge - 3 * dx].max() < 0.05
+    layer = s > edge + 3 * dx
+    err = np.abs(gammadot[layer] / ((stress_slope * s[layer] - tau_y) / mu_p) - 1.0).max()
+    assert err < 0.10, err

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import TABLE1, WATER, cross_shear_flow, fresh_taichi, make_config
+from conftest import TABLE1, WATER, assert_plug_and_shear_layer, cross_shear_flow, fresh_taichi, make_config
 from scc_taichi import config, scenes
 from scc_taichi.params import ConfigError
 from scc_taichi.solver import ISPH
@@ -191,14 +191,9 @@ def test_bingham_pipe_against_buckingham_reiner():
     ub = _buckingham_reiner(r, R, rho, G, mu_p, tau_y)
     assert math.sqrt(np.mean((u - ub) ** 2) / np.mean(ub**2)) < 0.04
     assert np.abs(snap["u"][:, 0]).max() < 1e-3 * ue.max()
-    # the plug and the shear layer 3 dx either side of the plug's edge r_p (the kernel-averaged
-    # shear rate smears the kink): the core below 0.05 1/s (measured 0.010), the layer within 10 %
-    # of the Bingham rate (rho G r / 2 - tau_y) / mu_p (measured +1.1 to +4.0 %)
-    gd, rp = snap["gammadot"], 2 * tau_y / (rho * G)
-    assert gd[r < rp - 3 * dx].max() < 0.05
-    layer = r > rp + 3 * dx
-    exact = (rho * G * r[layer] / 2 - tau_y) / mu_p
-    assert np.abs(gd[layer] / exact - 1.0).max() < 0.10, np.abs(gd[layer] / exact - 1.0).max()
+    # the plug's core (measured 0.010 1/s) and the shear layer (measured +1.1 to +4.0 % of the
+    # Bingham rate)
+    assert_plug_and_shear_layer(r, snap["gammadot"], rho * G / 2, mu_p, tau_y, dx)
 
 
 @pytest.mark.slow

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import TABLE1, WATER, cross_shear_flow, fresh_taichi, make_config
+from conftest import TABLE1, WATER, assert_plug_and_shear_layer, cross_shear_flow, fresh_taichi, make_config
 from scc_taichi import scenes
 from scc_taichi.solver import ISPH
 
@@ -345,15 +345,9 @@ def test_bingham_plates_steady_profile():
     ub = _bingham_profile(y, H, rho, G, mu_p, tau_y)
     assert math.sqrt(np.mean((u - ub) ** 2) / np.mean(ub**2)) < 0.04
     assert np.abs(snap["u"][:, 1]).max() < 1e-3 * ue.max()
-    # the plug and the shear layer, 3 dx (about the kernel's 3h) either side of the plug's edge y0
-    # (the shear rate is a kernel average, which smears the kink there): the plug's core below
-    # 0.05 1/s (measured 0.010), the layer's rate within 10 % of the Bingham (rho G |y| - tau_y) / mu_p
-    # (measured -1.0 to +4.3 %; the arithmetic pair mean, stiffer beside the plug: -13 %)
-    gd, y0 = snap["gammadot"], tau_y / (rho * G)
-    assert gd[np.abs(y) < y0 - 3 * dx].max() < 0.05
-    layer = np.abs(y) > y0 + 3 * dx
-    exact = (rho * G * np.abs(y[layer]) - tau_y) / mu_p
-    assert np.abs(gd[layer] / exact - 1.0).max() < 0.10, np.abs(gd[layer] / exact - 1.0).max()
+    # the plug's core (measured 0.010 1/s) and the shear layer (measured -1.0 to +4.3 % of the
+    # Bingham rate; the arithmetic pair mean, stiffer beside the plug: -13 %)
+    assert_plug_and_shear_layer(y, snap["gammadot"], rho * G, mu_p, tau_y, dx)
 
 
 @pytest.mark.parametrize("mu0_ratio", [1e3, 1e4])
