@@ -74,8 +74,11 @@ def static_levels(scene: dict, tau_y: float, rho: float, g: float = 9.81) -> dic
     h^2 = H2^2 + 2 tau_y (x_end - x) / (rho g) (a no-slip floor at yield), upstream the same law from
     the level past the bars raised by the bars' step dh = 2 tau_y d / (g_c rho g) (the plastic limit
     of the slots between bars: length d, the bar diameter, clear gap g_c; 0 without bars), and the
-    section's area that of the filled hopper. H1 is the mean depth over the hopper, H2 the depth at
-    the end wall [m]; PL = H2 / H1."""
+    section's area that of the filled hopper. Where even H2 = 0 holds more than that area the front
+    stops short of the end wall, at x_f: h^2 = 2 tau_y (x_f - x) / (rho g) (past the bars, if it
+    stops past them). H1 is the mean depth over the hopper, H2 the depth at the end wall [m]; PL = H2
+    / H1; front_mm the front's distance from the gate at rest (the trough's length when it reaches
+    the end wall)."""
     from scipy.optimize import brentq
 
     lh, x_end = scene["hopper_length"], scene["hopper_length"] + scene["trough_length"]
@@ -86,17 +89,21 @@ def static_levels(scene: dict, tau_y: float, rho: float, g: float = 9.81) -> dic
     x = np.linspace(0.0, x_end, 8001)
     k = 2.0 * tau_y / (rho * g)
 
-    def h_of(h2):
-        h = np.sqrt(h2 * h2 + k * (x_end - x))
+    def h_of(h2, x_f=x_end):
+        h = np.sqrt(np.maximum(h2 * h2 + k * (x_f - x), 0.0))
         up = x < x_b
-        hb = np.sqrt(h2 * h2 + k * (x_end - x_b)) + step
+        hb = np.sqrt(max(h2 * h2 + k * (x_f - x_b), 0.0)) + step
         h[up] = np.sqrt(hb * hb + k * (x_b - x[up]))
         return h
 
     area = lh * scene["fill_height"]
-    h2 = brentq(lambda v: np.trapezoid(h_of(v), x) - area, 1e-6, scene["fill_height"])
-    h1 = float(h_of(h2)[x <= lh].mean())
-    return {"H1_mm": 1e3 * h1, "H2_mm": 1e3 * h2, "PL": h2 / h1, "bar_step_mm": 1e3 * step}
+    if np.trapezoid(h_of(0.0), x) <= area:
+        h2, x_f = brentq(lambda v: np.trapezoid(h_of(v), x) - area, 0.0, scene["fill_height"]), x_end
+    else:
+        h2, x_f = 0.0, brentq(lambda xf: np.trapezoid(h_of(0.0, xf), x) - area, x_b, x_end)
+    h1 = float(h_of(h2, x_f)[x <= lh].mean())
+    return {"H1_mm": 1e3 * h1, "H2_mm": 1e3 * h2, "PL": h2 / h1, "bar_step_mm": 1e3 * step,
+            "front_mm": 1e3 * (x_f - lh)}
 
 
 def cases(runs: list[dict]) -> list[dict]:

@@ -1,14 +1,19 @@
 """The regularisation: the final spread against mu_0 / mu_p (the Cross model's viscosity at rest,
 method.md eq. (5)), and how fast the pile still spreads at its end.
 
-    python -m benchmarks.regularisation      # writes benchmarks/results/regularisation.json
+    python -m benchmarks.regularisation             # writes benchmarks/results/regularisation.json
+    python -m benchmarks.regularisation text mix    # only the cases whose label holds these words;
+                                                    # their rows replace theirs in the file
 
-Each case is one run of the app with frames off, to rest (its config's at-rest test) or t_end:
-the plane slump (configs/slump.json) with the Table 1 mix at 4 and 2 mm and with the paper's
-text mix (4 Pa s, 200 Pa) at 4 mm, and the axisymmetric slump flow (configs/slump_flow.json) at
-2 mm, at mu_0 / mu_p = 10^3 (the default), 10^4 and 10^5 (10^5 at 4 mm only). Per run: where it
-stopped, the spread (SF) against the analytic value, and the spreading rate over its last 5
-simulated seconds; per case, the spread's change from one mu_0 to the next.
+Each run is one app run with frames off, to rest (its config's at-rest test) or t_end: the plane
+slump (configs/slump.json) with the Table 1 mix at 4 and 2 mm and with the paper's text mix
+(4 Pa s, 200 Pa) at 4 mm, and the axisymmetric slump flow (configs/slump_flow.json) at 2 mm, at
+mu_0 / mu_p = 10^3 (the Table 1 mix's mu_0 from the mix, method.md eq. (5b)), 10^4 and 10^5
+(10^5 at 4 mm only); and the text mix about its own mu_0 from the mix (1.5625e6 mu_p) at 1/4, 1
+and 4 times it, three realisations each (run.realisation 0-2: the spread's scatter from rounding-
+level start states, against which the mu_0 dependence is judged). Per run: where it stopped, the
+spread (SF) against the analytic value, and the spreading rate over its last 5 simulated seconds;
+per case, the spread's change from one mu_0 to the next (of the realisations' means).
 """
 import csv
 import sys
@@ -18,18 +23,23 @@ from pathlib import Path
 from ._common import ROOT, machine, table, write
 
 TEXT_MIX = ["material.plastic_viscosity=4", "material.yield_stress=200", "run.t_end=30"]
-CASES = [("plane, Table 1, 4 mm", "slump.json", ["numerics.dx=0.004"], [1e3, 1e4, 1e5]),
-         ("plane, text mix, 4 mm", "slump.json", ["numerics.dx=0.004", *TEXT_MIX], [1e3, 1e4, 1e5]),
-         ("slump flow, Table 1, 2 mm", "slump_flow.json", [], [1e3, 1e4]),
-         ("plane, Table 1, 2 mm", "slump.json", [], [1e3, 1e4])]
+TEXT_MIX_MU0 = 200.0**2 / (4.0 * 0.04**2) / 4.0   # eq. (5b)'s mu_0 / mu_p for the text mix: 1.5625e6
+# (label, config, overrides, mu_0 / mu_p values, realisations)
+CASES = [("plane, Table 1, 4 mm", "slump.json", ["numerics.dx=0.004"], [1e3, 1e4, 1e5], 1),
+         ("plane, text mix, 4 mm", "slump.json", ["numerics.dx=0.004", *TEXT_MIX], [1e3, 1e4, 1e5], 1),
+         ("plane, text mix, 4 mm, about (5b)", "slump.json", ["numerics.dx=0.004", *TEXT_MIX],
+          [TEXT_MIX_MU0 / 4, TEXT_MIX_MU0, 4 * TEXT_MIX_MU0], 3),
+         ("slump flow, Table 1, 2 mm", "slump_flow.json", [], [1e3, 1e4], 1),
+         ("plane, Table 1, 2 mm", "slump.json", [], [1e3, 1e4], 1)]
 RATE_WINDOW = 5.0   # s
 
 
-def one(label, config, sets, ratio):
+def one(label, config, sets, ratio, realisation=0):
     """One run (benchmarks.slump_flow.one, VTK off) and its spreading rate from the run's time series."""
     from .slump_flow import one as run_one
 
-    r = run_one(config, extra=["run.vtk_interval=0", f"material.mu0_ratio={ratio:g}", *sets])
+    r = run_one(config, extra=["run.vtk_interval=0", f"material.mu0_ratio={ratio!r}", f"run.realisation={realisation}",
+                               *sets])
     rows = list(csv.DictReader(open(Path(r["run_dir"]) / "timeseries.csv")))
     key = "diameter" if "SF_mm" in r else "spread"
     t = [float(row["time"]) for row in rows]
@@ -39,29 +49,57 @@ def one(label, config, sets, ratio):
         k = next(i for i, ti in enumerate(t) if ti >= t[-1] - RATE_WINDOW)
         rate = 1e3 * (d[-1] - d[k]) / (t[-1] - t[k])
     spread = r["SF_mm"] / 1e3 if "SF_mm" in r else r["final_spread_m"]
-    return {"case": label, "mu0_ratio": ratio, "status": r["status"], "t_s": r["t_end_s"], "steps": r["steps"],
+    return {"case": label, "mu0_ratio": ratio, "realisation": realisation, "status": r["status"], "t_s": r["t_end_s"], "steps": r["steps"],
             "spread_m": spread, "difference": r["rel_diff"], "rate_mm_per_s": rate,
             "T500_s": r["T500_s"], "wall_corrections": r["wall_corrections"], "wall_s": r["wall_s"]}
 
 
 def main(argv=None):
+    import json
+
+    import numpy as np
+
     from scc_taichi import runtime
 
+    from ._common import RESULTS
+
+    words = list(argv or [])
+    chosen = [c for c in CASES if all(w in c[0] for w in words)]
+    if not chosen:
+        sys.exit(f"no case's label holds {' '.join(words)!r}; cases: {'; '.join(c[0] for c in CASES)}")
     runtime.init("cpu", "f32")
     rows = []
     t0 = time.perf_counter()
-    for label, config, sets, ratios in CASES:
-        case = []
+    for label, config, sets, ratios, realisations in chosen:
+        prev = None
         for ratio in ratios:
-            r = one(label, config, sets, ratio)
-            r["change_from_previous"] = (r["spread_m"] / case[-1]["spread_m"] - 1.0) if case else None
-            case.append(r)
-            print(f"  {label}, mu_0 = {ratio:g} mu_p: {r['status']} at {r['t_s']:.1f} s, {r['spread_m']:.4f} m "
-                  f"({100 * r['difference']:+.1f} %), {r['rate_mm_per_s']} mm/s over the last {RATE_WINDOW:g} s, "
-                  f"{r['wall_s']:.0f} s wall", flush=True)
-        rows += case
-    print(table(rows, ["case", "mu0_ratio", "status", "t_s", "steps", "spread_m", "difference", "change_from_previous",
-                       "rate_mm_per_s", "T500_s", "wall_corrections", "wall_s"]))
+            runs = []
+            for k in range(realisations):
+                r = one(label, config, sets, ratio, k)
+                runs.append(r)
+                print(f"  {label}, mu_0 = {ratio:g} mu_p, realisation {k}: {r['status']} at {r['t_s']:.1f} s, "
+                      f"{r['spread_m']:.4f} m ({100 * r['difference']:+.1f} %), {r['rate_mm_per_s']} mm/s over the "
+                      f"last {RATE_WINDOW:g} s, {r['wall_s']:.0f} s wall", flush=True)
+            mean = float(np.mean([r["spread_m"] for r in runs]))
+            for r in runs:
+                r["spread_mean_m"] = mean
+                r["spread_sd_m"] = float(np.std([q["spread_m"] for q in runs], ddof=1)) if len(runs) > 1 else None
+                r["change_from_previous"] = mean / prev - 1.0 if prev else None
+            prev = mean
+            rows += runs
+    print(table(rows, ["case", "mu0_ratio", "realisation", "status", "t_s", "steps", "spread_m", "difference",
+                       "spread_mean_m", "spread_sd_m", "change_from_previous", "rate_mm_per_s", "T500_s",
+                       "wall_corrections", "wall_s"]))
+    path = RESULTS / "regularisation.json"
+    if words and path.exists():  # keep the other cases' rows
+        old = json.loads(path.read_text())
+        kept = [r for r in old["rows"] if r["case"] not in {c[0] for c in chosen}]
+        for r in kept:  # rows of one realisation
+            r.setdefault("realisation", 0)
+            r.setdefault("spread_mean_m", r["spread_m"])
+            r.setdefault("spread_sd_m", None)
+        order = [c[0] for c in CASES]
+        rows = sorted(kept + rows, key=lambda r: order.index(r["case"]) if r["case"] in order else len(order))
     path = write("regularisation", {"machine": machine(), "rate_window_s": RATE_WINDOW, "rows": rows,
                                     "wall_s": time.perf_counter() - t0})
     print(f"written: {path}")

@@ -28,8 +28,9 @@ SECTIONS: dict[str, tuple[Param, ...]] = {
         P("density", 2380.0, float, "kg/m^3", "fresh concrete density rho", lo=1.0, hi=1e5, lo_open=True),
         P("plastic_viscosity", 48.4, float, "Pa s", "plastic viscosity mu_p", lo=1e-6, hi=1e5),
         P("yield_stress", 56.3, float, "Pa", "yield stress tau_y (0 = Newtonian)", lo=0.0, hi=1e5),
-        P("mu0_ratio", 1000.0, float, "-", "Cross regularisation mu_0 / mu_p (unyielded viscosity)",
-          lo=1.0, hi=1e6),
+        P("mu0_ratio", None, float, "-", "Cross regularisation mu_0 / mu_p (unyielded viscosity); "
+          "null: from the mix, max(1000, (tau_y / (mu_p 0.04 1/s))^2) (method.md eq. (5b))",
+          lo=1.0, hi=1e8, nullable=True),
         P("cross_exponent", 1.0, float, "-", "Cross exponent n (method.md eq. (5))", lo=0.1, hi=4.0),
     ),
     "numerics": (
@@ -197,7 +198,9 @@ def _fmt_range(p: Param) -> str:
 
 
 def _check_value(where: str, p: Param, v):
-    bad = lambda: ConfigError(f"{where}: got {v!r}; allowed: {_fmt_range(p)}")  # noqa: E731
+    bad = lambda: ConfigError(f"{where}: got {v!r}; allowed: {_fmt_range(p)}{' or null' if p.nullable else ''}")  # noqa: E731
+    if v is None and p.nullable:
+        return None
     if p.kind is bool:
         if not isinstance(v, bool):
             raise bad()

@@ -11,6 +11,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from . import io
+from .rheology import mu0_of
 
 FIELDS = {
     # name: (label, unit, log scale)
@@ -268,7 +269,7 @@ def field_ranges(cfg, scene) -> dict:
     # a yield-stress mix moves at a fraction of sqrt(g H); a Newtonian liquid surges at up to 2 sqrt(g H)
     vref = max(0.05, (0.5 if cfg.material.yield_stress > 0 else 2.0) * math.sqrt(max(g, 1e-6) * H))
     mu_p = cfg.material.plastic_viscosity
-    mu0 = cfg.material.mu0_ratio * mu_p if cfg.material.yield_stress > 0 else mu_p * 10
+    mu0 = mu0_of(mu_p, cfg.material.yield_stress, cfg.material.mu0_ratio) if cfg.material.yield_stress > 0 else mu_p * 10
     return {"velocity": (0.0, round(vref, 2)), "pressure": (0.0, rho * max(g, 1e-6) * H),
             "shear_rate": (-2.0, 2.0), "viscosity": (math.log10(mu_p), math.log10(mu0))}
 

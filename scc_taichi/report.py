@@ -78,7 +78,7 @@ REFERENCE = {  # the analytic reference and the relative difference, where a sce
     "spread_relative_difference": ("spread against it", "%", 100.0),
 }
 MATERIAL = {"density": ("density", "kg/m3"), "plastic_viscosity": ("plastic viscosity mu_p", "Pa s"),
-            "yield_stress": ("yield stress tau_y", "Pa"), "mu0_ratio": ("Cross mu_0 / mu_p", "-")}
+            "yield_stress": ("yield stress tau_y", "Pa")}
 NUMERICS = ("dx", "kernel", "viscous", "pressure_gradient", "free_surface_blend", "cfl", "dt_max", "precision",
             "preconditioner")
 RUN_FIGURES = {"particles": ("particles", "", 1.0), "steps": ("steps", "", 1.0),
@@ -190,6 +190,8 @@ def page(run_dir: Path, summary: dict, config: dict) -> str:
 
     out.append('<h2>Mix and numerics</h2><div class="cols">')
     items = [(lab, _num(f"config:material.{k}", mat.get(k)), u) for k, (lab, u) in MATERIAL.items() if k in mat]
+    if mat.get("yield_stress") and "mu0" in config.get("derived", {}):
+        items.append(("Cross mu_0 (method.md eq. (5b))", _num("config:derived.mu0", config["derived"]["mu0"]), "Pa s"))
     out.append(_table(("material", "value", "unit"), items))
     items = []
     for k in NUMERICS:

@@ -92,6 +92,7 @@ def _fake_run(tmp_path, status="t_end", message=""):
 
     cfg = C.load(ROOT / "configs" / "slump.json").as_dict()
     cfg["run"]["frame_times"] = [0.5, 1.0]
+    cfg["derived"] = {"mu0": 48400.0}  # app.run writes the solver's resolved values (method.md eq. (5b))
     (tmp_path / "frames").mkdir()
     times = [0.0, 0.5, 1.0, 1.5]
     for f in ("velocity", "pressure", "shear_rate"):
@@ -121,7 +122,7 @@ def test_page_numbers_links_and_key_frames(tmp_path):
     for key in ("final_spread_m", "T500_s", "analytic_spread_2d_m", "spread_relative_difference", "particles",
                 "steps", "wall_time_s", "stage_seconds.viscous"):
         assert f"summary:{key}" in shown, key
-    for key in ("material.density", "material.plastic_viscosity", "material.yield_stress", "numerics.dx"):
+    for key in ("material.density", "material.plastic_viscosity", "material.yield_stress", "derived.mu0", "numerics.dx"):
         assert f"config:{key}" in shown, key
     # the relative difference in per cent, to 4 digits
     assert ("summary:spread_relative_difference", 100.0, "-26.87", False) in p.nums

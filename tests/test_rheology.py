@@ -59,3 +59,30 @@ def test_shear_rate_definition():
     # gammadot = sqrt(0.5 gamma_ab gamma_ab)
     G = L + np.swapaxes(L, 1, 2)
     np.testing.assert_allclose(shear_rate_np(L), np.sqrt(0.5 * np.sum(G * G, axis=(1, 2))), rtol=1e-5)
+
+
+def test_mu0_from_the_mix_holds_every_mix_to_its_creep_rate_at_yield():
+    """eq. (5b): without material.mu0_ratio, mu_0 makes the Cross fluid carry a stress of tau_y at
+    no more than gammadot_y = 0.04 1/s for every SCC mix (mu_p 4-150 Pa s, tau_y 10-250 Pa; the
+    shear rate solved from the model itself), and is never below 1000 mu_p. The Table 1 mix gets
+    exactly 1000 mu_p (its rate at yield 0.037 1/s), so its validated runs are unchanged; the paper's
+    text mix (4 Pa s, 200 Pa) would shear at 1.6 1/s under its yield stress with 1000 mu_p."""
+    from scipy.optimize import brentq
+
+    from scc_taichi.rheology import YIELD_CREEP_RATE, mu0_of
+
+    def rate_at(tau, mu_p, tau_y, mu0):
+        return brentq(lambda g: g * cross_np(g, mu_p, tau_y, mu0) - tau, 1e-14, 1e6, rtol=1e-12)
+
+    assert mu0_of(MU_P, TAU_Y) == 1000.0 * MU_P
+    assert mu0_of(MU_P, TAU_Y, 1e4) == 1e4 * MU_P  # an explicit ratio is kept
+    assert mu0_of(4.0, 0.0) == 4000.0  # Newtonian: mu_0 unused by (5), the floor
+    assert rate_at(200.0, 4.0, 200.0, 1000.0 * 4.0) > 1.5  # the text mix at the old fixed ratio
+    for mu_p in (4.0, 10.0, 30.0, 48.4, 100.0, 150.0):
+        for tau_y in (10.0, 56.3, 100.0, 200.0, 250.0):
+            mu0 = mu0_of(mu_p, tau_y)
+            assert mu0 >= 1000.0 * mu_p
+            g = rate_at(tau_y, mu_p, tau_y, mu0)
+            assert g <= YIELD_CREEP_RATE * 1.001, (mu_p, tau_y, g)
+            if mu0 > 1000.0 * mu_p:  # where the rule, not the floor, sets mu_0 the rate is the target's
+                assert g > 0.95 * YIELD_CREEP_RATE, (mu_p, tau_y, g)

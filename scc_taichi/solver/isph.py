@@ -27,7 +27,7 @@ import taichi as ti
 from .. import kernels as K
 from ..boundary import Boundary, image_capacity
 from ..neighbors import NeighbourSearch
-from ..rheology import cross, pair_viscosity, shear_rate
+from ..rheology import cross, mu0_of, pair_viscosity, shear_rate
 from ..state import ParticleState, np_real
 from .cg import CG
 from .policy import PreconditionerPolicy
@@ -79,7 +79,7 @@ class ISPH:
         self.mass = self.rho * self.dx**2
         self.V = self.dx**2
         self.mu_p, self.tau_y = mat.plastic_viscosity, mat.yield_stress
-        self.mu0 = mat.mu0_ratio * mat.plastic_viscosity
+        self.mu0 = mu0_of(mat.plastic_viscosity, mat.yield_stress, mat.mu0_ratio)
         self.n_cross = mat.cross_exponent
         self.g = np.asarray(cfg.gravity, dtype=float) if scene.gravity is None else np.asarray(scene.gravity, float)
         self.h0 = num.h0_over_dx * self.dx
