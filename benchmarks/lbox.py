@@ -61,7 +61,8 @@ def runs_of(folder: Path) -> list[dict]:
                     "dx_mm": 1e3 * cfg.get("numerics", {}).get("dx", float("nan")),
                     "H1_mm": 1e3 * s["H1_m"] if "H1_m" in s else None, "H2_mm": 1e3 * s["H2_m"] if "H2_m" in s else None,
                     "PL": s.get("passing_ratio_PL"), "T200_s": s.get("T200_s"), "T400_s": s.get("T400_s"),
-                    "apparent_tau_y_Pa": s.get("apparent_yield_stress_Pa"),
+                    "apparent_tau_y_Pa": s.get("apparent_yield_stress_Pa"), "front_mm": 1e3 * s.get("front_final_m", np.nan),
+                    "reached_end": s.get("reached_end"),
                     "tau_y_Pa": cfg.get("material", {}).get("yield_stress"),
                     "rho": cfg.get("material", {}).get("density"), "scene": cfg.get("scene"),
                     "wall_corrections": s.get("wall_corrections"), "profile": s.get("final_profile"),
@@ -115,7 +116,8 @@ def cases(runs: list[dict]) -> list[dict]:
             continue
         c = {"bars": b, "runs": len(rs), "at_rest": sum(r["status"] == "rest" for r in rs),
              "static": static_levels(rs[0]["scene"], rs[0]["tau_y_Pa"], rs[0]["rho"])}
-        for k in ("t_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s", "apparent_tau_y_Pa", "wall_corrections", "wall_s"):
+        for k in ("t_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s", "front_mm", "apparent_tau_y_Pa", "wall_corrections",
+                  "wall_s"):
             v = np.array([r[k] for r in rs if r[k] is not None], float)
             c[k] = float(v.mean()) if len(v) else None
             c[k + "_sd"] = float(v.std(ddof=1)) if len(v) > 1 else None
@@ -148,15 +150,18 @@ def plot(runs: list[dict], path: Path) -> Path:
         ls = "-" if r["realisation"] == 0 else ":"
         b.plot(p[:, 0], 1e3 * p[:, 1], ls, color=f"C{r['bars']}", lw=1,
                label=f"{r['bars']} bars" if r["realisation"] == 0 else None)
-        if r["realisation"] == 0 and r["H2_mm"] and r["tau_y_Pa"]:
-            xs = np.linspace(0.2, x_end, 50)
-            h = np.sqrt((r["H2_mm"] / 1e3) ** 2 + 2 * r["tau_y_Pa"] * (x_end - xs) / (r["rho"] * 9.81))
+        if r["realisation"] == 0 and r["H2_mm"] is not None and r["tau_y_Pa"]:
+            # through H2 at the end wall, or through the front where it stopped short of it
+            x_f = x_end if r["reached_end"] else r["scene"]["hopper_length"] + r["front_mm"] / 1e3
+            xs = np.linspace(0.2, x_f, 50)
+            h = np.sqrt((r["H2_mm"] / 1e3) ** 2 + 2 * r["tau_y_Pa"] * (x_f - xs) / (r["rho"] * 9.81))
             b.plot(xs, 1e3 * h, "--", color=f"C{r['bars']}", lw=1.5,
-                   label=f"static layer through H2, tau_y {r['tau_y_Pa']:g} Pa" if r["bars"] == BARS[-1] else None)
+                   label=(f"static layer through H2 (or the front), tau_y {r['tau_y_Pa']:g} Pa"
+                          if r["bars"] == max(q["bars"] for q in runs) else None))
     b.set_xlabel("x from the back wall [m]")
     b.set_ylabel("free surface [mm]")
     b.set_title("resting free surfaces (dotted: other realisations)")
-    b.set_ylim(0, 140)
+    b.set_ylim(0, max(140.0, 1e3 * max((max(p[1] for p in r["profile"]) for r in runs if r["profile"]), default=0) + 10))
     b.grid(alpha=0.3)
     b.legend(fontsize=8)
     return save_figure(fig, path)
@@ -254,7 +259,7 @@ def main(argv=None):
     runs = sorted((r for f in folders for r in runs_of(f)), key=lambda r: (BARS.index(r["bars"]), r["realisation"]))
     per_case = cases(runs)
     cols = ["bars", "realisation", "status", "t_s", "steps", "wall_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s",
-            "apparent_tau_y_Pa", "wall_corrections"]
+            "front_mm", "apparent_tau_y_Pa", "wall_corrections"]
     print(table(runs, cols))
     for c in per_case:
         print(f"{c['bars']} bars ({c['runs']} runs, {c['at_rest']} at rest): PL {c['PL']:.3f} +- {c['PL_sd'] or 0:.3f} "
@@ -262,7 +267,7 @@ def main(argv=None):
               f"{c['apparent_tau_y_Pa_range'][1]:.1f} Pa, corrections {c['wall_corrections_range'][0]:.0f}-"
               f"{c['wall_corrections_range'][1]:.0f}, at rest at {c['t_s_range'][0]:.1f}-{c['t_s_range'][1]:.1f} s; "
               f"static layer: H1 {c['static']['H1_mm']:.1f} mm, H2 {c['static']['H2_mm']:.1f} mm, PL {c['static']['PL']:.3f} "
-              f"(bar step {c['static']['bar_step_mm']:.2f} mm)")
+              f"(bar step {c['static']['bar_step_mm']:.2f} mm), front {c['front_mm']:.0f} mm (static {c['static']['front_mm']:.0f} mm)")
     name = result_name(args.config, args.dx, args.tag)
     png = plot(runs, RESULTS / f"{name}.png")
     print(f"written: {write(name, {'machine': machine(), 'sweeps': [str(f) for f in folders], 'cases': per_case, 'runs': runs})}, {png}")
