@@ -10,12 +10,15 @@ slump (configs/slump.json) with the Table 1 mix at 4 and 2 mm and with the paper
 (4 Pa s, 200 Pa) at 4 mm, and the axisymmetric slump flow (configs/slump_flow.json) at 2 mm, at
 mu_0 / mu_p = 10^3 (the Table 1 mix's mu_0 from the mix, method.md eq. (5b)), 10^4 and 10^5
 (10^5 at 4 mm only); and the text mix about its own mu_0 from the mix (1.5625e6 mu_p) at 1/4, 1
-and 4 times it, three realisations each (run.realisation 0-2: the spread's scatter from rounding-
-level start states, against which the mu_0 dependence is judged). Per run: where it stopped, the
+and 4 times it, and its 200 Pa at 10 and 30 Pa s with theirs; the text mix's cases three
+realisations each (run.realisation 0-2: the spread's scatter from rounding-level start states,
+against which the mu_0 dependence is judged). Per run: where it stopped, the
 spread (SF) against the analytic value, and the spreading rate over its last 5 simulated seconds;
-per case, the spread's change from one mu_0 to the next (of the realisations' means).
+per case, the spread's change from one mu_0 to the next (of the realisations' means); per plane
+pile at rest, its shape against the yield shape (:func:`pile_shape`).
 """
 import csv
+import json
 import sys
 import time
 from pathlib import Path
@@ -26,20 +29,59 @@ TEXT_MIX = ["material.plastic_viscosity=4", "material.yield_stress=200", "run.t_
 TEXT_MIX_MU0 = 200.0**2 / (4.0 * 0.04**2) / 4.0   # eq. (5b)'s mu_0 / mu_p for the text mix: 1.5625e6
 # (label, config, overrides, mu_0 / mu_p values, realisations)
 CASES = [("plane, Table 1, 4 mm", "slump.json", ["numerics.dx=0.004"], [1e3, 1e4, 1e5], 1),
-         ("plane, text mix, 4 mm", "slump.json", ["numerics.dx=0.004", *TEXT_MIX], [1e3, 1e4, 1e5], 1),
+         ("plane, text mix, 4 mm", "slump.json", ["numerics.dx=0.004", *TEXT_MIX], [1e3, 1e4, 1e5], 3),
          ("plane, text mix, 4 mm, about (5b)", "slump.json", ["numerics.dx=0.004", *TEXT_MIX],
           [TEXT_MIX_MU0 / 4, TEXT_MIX_MU0, 4 * TEXT_MIX_MU0], 3),
+         # the text mix's yield stress at 2.5 and 7.5 times its viscosity, mu_0 from the mix (5b): the collapse's inertia
+         ("plane, 10 Pa s / 200 Pa (text mix tau_y), 4 mm", "slump.json",
+          ["numerics.dx=0.004", *TEXT_MIX, "material.plastic_viscosity=10"], [None], 3),
+         ("plane, 30 Pa s / 200 Pa (text mix tau_y), 4 mm", "slump.json",
+          ["numerics.dx=0.004", *TEXT_MIX, "material.plastic_viscosity=30"], [None], 3),
          ("slump flow, Table 1, 2 mm", "slump_flow.json", [], [1e3, 1e4], 1),
          ("plane, Table 1, 2 mm", "slump.json", [], [1e3, 1e4], 1)]
 RATE_WINDOW = 5.0   # s
+
+
+def pile_shape(run_dir: Path) -> dict:
+    """The resting plane pile against the yield shape (method.md eq. (45)'s h^2 = 2 tau_y (R - |x|) /
+    (rho g)): its peak height beside the yield shape's, and the yield stress its flanks imply (a
+    straight-line fit of h^2 against |x - centre| over each flank, from 50 mm off the centre to
+    where the pile is 3 dx high; the mean of both): a pile resting on the yield shape gives ~tau_y,
+    one carried past it by inertia rests below yield and gives less. Columns every 2 dx, from the
+    final checkpoint."""
+    import numpy as np
+
+    from scc_taichi.metrics import column_top
+
+    cfg = json.loads((run_dir / "config.json").read_text())
+    x = np.load(run_dir / "checkpoint.npz")["x"]
+    dx, tau_y, rho = cfg["numerics"]["dx"], cfg["material"]["yield_stress"], cfg["material"]["density"]
+    g = 9.81
+    edges = np.arange(x[:, 0].min(), x[:, 0].max() + 2 * dx, 2 * dx)
+    xc = 0.5 * (edges[:-1] + edges[1:])
+    h = np.array([column_top(x, a, b, dx) for a, b in zip(edges[:-1], edges[1:])])
+    on = h > 0
+    centre = 0.5 * (xc[on].min() + xc[on].max())
+    area = float(np.sum(h) * 2 * dx)
+    r_static = (9.0 * rho * g * area**2 / (32.0 * tau_y)) ** (1.0 / 3.0)
+    taus = []
+    for side in (xc < centre, xc > centre):
+        sel = side & (np.abs(xc - centre) > 0.05) & (h > 3 * dx)
+        if sel.sum() >= 5:
+            taus.append(-np.polyfit(np.abs(xc[sel] - centre), h[sel] ** 2, 1)[0] * rho * g / 2.0)
+    return {"peak_m": float(h.max()), "peak_static_m": float(np.sqrt(2.0 * tau_y * r_static / (rho * g))),
+            "flank_tau_y_Pa": float(np.mean(taus)) if taus else None}
 
 
 def one(label, config, sets, ratio, realisation=0):
     """One run (benchmarks.slump_flow.one, VTK off) and its spreading rate from the run's time series."""
     from .slump_flow import one as run_one
 
-    r = run_one(config, extra=["run.vtk_interval=0", f"material.mu0_ratio={ratio!r}", f"run.realisation={realisation}",
-                               *sets])
+    mu0 = [] if ratio is None else [f"material.mu0_ratio={ratio!r}"]  # None: mu_0 from the mix (5b)
+    r = run_one(config, extra=["run.vtk_interval=0", *mu0, f"run.realisation={realisation}", *sets])
+    if ratio is None:
+        cfg = json.loads((Path(r["run_dir"]) / "config.json").read_text())
+        ratio = cfg["derived"]["mu0"] / cfg["material"]["plastic_viscosity"]
     rows = list(csv.DictReader(open(Path(r["run_dir"]) / "timeseries.csv")))
     key = "diameter" if "SF_mm" in r else "spread"
     t = [float(row["time"]) for row in rows]
@@ -49,14 +91,13 @@ def one(label, config, sets, ratio, realisation=0):
         k = next(i for i, ti in enumerate(t) if ti >= t[-1] - RATE_WINDOW)
         rate = 1e3 * (d[-1] - d[k]) / (t[-1] - t[k])
     spread = r["SF_mm"] / 1e3 if "SF_mm" in r else r["final_spread_m"]
+    shape = pile_shape(Path(r["run_dir"])) if "SF_mm" not in r and r["status"] == "rest" else {}
     return {"case": label, "mu0_ratio": ratio, "realisation": realisation, "status": r["status"], "t_s": r["t_end_s"], "steps": r["steps"],
             "spread_m": spread, "difference": r["rel_diff"], "rate_mm_per_s": rate,
-            "T500_s": r["T500_s"], "wall_corrections": r["wall_corrections"], "wall_s": r["wall_s"]}
+            "T500_s": r["T500_s"], "wall_corrections": r["wall_corrections"], "wall_s": r["wall_s"], **shape}
 
 
 def main(argv=None):
-    import json
-
     import numpy as np
 
     from scc_taichi import runtime
@@ -77,7 +118,7 @@ def main(argv=None):
             for k in range(realisations):
                 r = one(label, config, sets, ratio, k)
                 runs.append(r)
-                print(f"  {label}, mu_0 = {ratio:g} mu_p, realisation {k}: {r['status']} at {r['t_s']:.1f} s, "
+                print(f"  {label}, mu_0 = {r['mu0_ratio']:g} mu_p, realisation {k}: {r['status']} at {r['t_s']:.1f} s, "
                       f"{r['spread_m']:.4f} m ({100 * r['difference']:+.1f} %), {r['rate_mm_per_s']} mm/s over the "
                       f"last {RATE_WINDOW:g} s, {r['wall_s']:.0f} s wall", flush=True)
             mean = float(np.mean([r["spread_m"] for r in runs]))
@@ -89,7 +130,7 @@ def main(argv=None):
             rows += runs
     print(table(rows, ["case", "mu0_ratio", "realisation", "status", "t_s", "steps", "spread_m", "difference",
                        "spread_mean_m", "spread_sd_m", "change_from_previous", "rate_mm_per_s", "T500_s",
-                       "wall_corrections", "wall_s"]))
+                       "peak_m", "peak_static_m", "flank_tau_y_Pa", "wall_corrections", "wall_s"]))
     path = RESULTS / "regularisation.json"
     if words and path.exists():  # keep the other cases' rows
         old = json.loads(path.read_text())

@@ -221,3 +221,30 @@ def test_the_lbox_rests_when_its_levels_do_not_when_its_front_does(tmp_path):
     assert s["time_s"] > 10.0  # the levels, not the front, decided
     assert 0.5 <= s["passing_ratio_PL"] <= 0.7
     assert s["wall_corrections"] == 0  # the safety net did not fire
+
+
+@pytest.mark.slow
+def test_a_stiff_mix_stops_short_of_the_end_wall_on_its_static_layer(tmp_path):
+    """A slow, viscous front that stops by yield (the full box at 5 mm, no bars, 300 Pa / 100 Pa s,
+    20 s, the front within 0.3 mm/s of still): the concrete stops short of the end wall on the
+    plane yield-stress layer of the hopper's area (benchmarks.lbox.static_levels: front 580 mm past
+    the gate, H1 127 mm), and its resting surface, away from the gate and the front's nose, gives
+    back the yield stress set. Measured: 312 Pa, front 560 mm, H1 131 mm (at 4 mm, at rest at 58 s:
+    299 Pa, 572 mm, 128 mm)."""
+    from benchmarks.lbox import static_levels
+    from scc_taichi import app
+
+    tau_y = 300.0
+    cfg = config.load(ROOT / "configs" / "lbox_coarse.json",
+                      ["numerics.dx=0.005", "scene.bars=0", f"material.yield_stress={tau_y}",
+                       "material.plastic_viscosity=100", "run.t_end=20", "run.render=false", "run.vtk_interval=0",
+                       "run.progress_interval=0"])
+    res = app.run(cfg, str(tmp_path), log=lambda *a: None)
+    s = res.summary
+    assert res.ok, s["message"]
+    static = static_levels(cfg.as_dict()["scene"], tau_y, cfg.material.density)
+    assert not s["reached_end"]
+    assert s["front_final_m"] * 1e3 == pytest.approx(static["front_mm"], rel=0.06)
+    assert s["H1_m"] * 1e3 == pytest.approx(static["H1_mm"], rel=0.06)
+    assert s["apparent_yield_stress_Pa"] == pytest.approx(tau_y, rel=0.10)
+    assert s["wall_corrections"] == 0

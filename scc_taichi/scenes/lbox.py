@@ -178,11 +178,15 @@ class LBoxMetrics(Metrics):
     def apparent_yield_stress(self, x):
         """The yield stress that the resting surface in the trough implies: a thin layer of a
         yield-stress fluid at rest has d(h^2)/dx = -2 tau_y / (rho g), so a straight-line fit of
-        h^2 over the trough (from 100 mm past the gate to 50 mm before the end, where the layer is
-        thicker than 2 dx) gives tau_y. None if the concrete did not cover that stretch. Compare
-        with material.yield_stress: the ratio says how stiff the discrete mix behaves."""
+        h^2 over the trough gives tau_y, from 100 mm past the gate to 50 mm before the end wall or,
+        where the concrete stopped short of it, before the front (the nose, where the thin-layer
+        solution's slope is unbounded, is a few particles high), where the layer is thicker than
+        2 dx. None if the concrete did not cover that stretch. Compare with
+        material.yield_stress: the ratio says how stiff the discrete mix behaves."""
         prof = np.array(self.profile(x))
-        sel = (prof[:, 0] > self.gate_x + 0.1) & (prof[:, 0] < self.x_end - 0.05) & (prof[:, 1] > 2 * self.dx)
+        front = self.gate_x + self.front(x)
+        end = self.x_end if front >= self.x_end - self.dx else front  # reached the end wall as in summary()
+        sel = (prof[:, 0] > self.gate_x + 0.1) & (prof[:, 0] < end - 0.05) & (prof[:, 1] > 2 * self.dx)
         if sel.sum() < 5:
             return None
         slope = np.polyfit(prof[sel, 0], prof[sel, 1] ** 2, 1)[0]
