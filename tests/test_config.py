@@ -28,6 +28,8 @@ def test_defaults_resolve():
     ({"scene": {"type": "slump"}, "numerics": {"dx": "2mm"}}, "numerics.dx"),
     ({"scene": {"type": "slump"}, "material": {"density": -5}}, "material.density"),
     ({"scene": {"type": "slump"}, "material": {"yield_stress": math.nan}}, "material.yield_stress"),
+    ({"scene": {"type": "slump"}, "material": {"mu0_ratio": 0.5}},
+     "material.mu0_ratio: got 0.5; allowed: a number in [1, 1e+08] or null"),
     ({"scene": {"type": "slump"}, "numerics": {"ppe_max_iter": 2.5}}, "numerics.ppe_max_iter"),
     ({"scene": {"type": "slump"}, "numerics": {"dynamic_h": 1}}, "numerics.dynamic_h"),
     ({"scene": {"type": "slump"}, "run": {"fields": ["speed"]}}, "run.fields"),
@@ -41,6 +43,15 @@ def test_rejections_name_the_field(raw, msg):
         config.from_dict(raw)
     assert msg in str(e.value)
     assert "\n" not in str(e.value)
+
+
+def test_mu0_ratio_is_null_by_default_and_overrides_the_mix_rule():
+    """material.mu0_ratio absent or null: mu_0 from the mix (method.md eq. (5b)); a number sets it."""
+    cfg = config.from_dict({"scene": {"type": "slump"}})
+    assert cfg.material.mu0_ratio is None
+    cfg = config.from_dict({"scene": {"type": "slump"}, "material": {"mu0_ratio": None}})
+    assert cfg.material.mu0_ratio is None
+    assert config.from_dict({"scene": {"type": "slump"}, "material": {"mu0_ratio": 1e4}}).material.mu0_ratio == 1e4
 
 
 def test_overrides_go_through_the_same_checks(tmp_path):
