@@ -132,15 +132,26 @@ def plot(runs: list[dict], path: Path) -> Path:
     fig, a = figure((12, 4.2))
     a.remove()
     a, b = fig.add_subplot(121), fig.add_subplot(122)
-    for r in runs:
-        if r["PL"] is not None:
-            a.plot(r["bars"] + 0.06 * (r["realisation"] - 1), r["PL"], "o", color=f"C{r['bars']}")
-    a.axhline(0.8, color="k", ls="--", lw=1)
-    a.annotate("PL = 0.80 (PA1 / PA2)", (0, 0.805), fontsize=8)
+    if any(r["reached_end"] for r in runs):
+        for r in runs:
+            if r["PL"] is not None:
+                a.plot(r["bars"] + 0.06 * (r["realisation"] - 1), r["PL"], "o", color=f"C{r['bars']}")
+        a.axhline(0.8, color="k", ls="--", lw=1)
+        a.annotate("PL = 0.80 (PA1 / PA2)", (0, 0.805), fontsize=8)
+        a.set_ylabel("passing ratio PL = H2 / H1")
+        a.set_title(f"PL of each realisation, dx = {runs[0]['dx_mm']:g} mm")
+    else:  # no front reached the end wall (PL = 0): where each stopped, against the static layer's front
+        for r in runs:
+            a.plot(r["bars"] + 0.06 * (r["realisation"] - 1), r["front_mm"], "o", color=f"C{r['bars']}")
+        for b_ in sorted({r["bars"] for r in runs}):
+            r0 = next(r for r in runs if r["bars"] == b_)
+            a.plot([b_ - 0.2, b_ + 0.2], [static_levels(r0["scene"], r0["tau_y_Pa"], r0["rho"])["front_mm"]] * 2, "k--",
+                   lw=1, label="static layer's front" if b_ == runs[0]["bars"] else None)
+        a.set_ylabel("front at rest, from the gate [mm]")
+        a.set_title(f"where each realisation's front stopped, dx = {runs[0]['dx_mm']:g} mm")
+        a.legend(fontsize=8)
     a.set_xticks(BARS)
     a.set_xlabel("bars")
-    a.set_ylabel("passing ratio PL = H2 / H1")
-    a.set_title(f"PL of each realisation, dx = {runs[0]['dx_mm']:g} mm")
     a.grid(alpha=0.3)
     for r in runs:
         if not r["profile"]:
@@ -151,12 +162,16 @@ def plot(runs: list[dict], path: Path) -> Path:
         b.plot(p[:, 0], 1e3 * p[:, 1], ls, color=f"C{r['bars']}", lw=1,
                label=f"{r['bars']} bars" if r["realisation"] == 0 else None)
         if r["realisation"] == 0 and r["H2_mm"] is not None and r["tau_y_Pa"]:
-            # through H2 at the end wall, or through the front where it stopped short of it
-            x_f = x_end if r["reached_end"] else r["scene"]["hopper_length"] + r["front_mm"] / 1e3
+            # through H2 at the end wall or, where the front stopped short of it, through the surface 50 mm
+            # before the front (where the apparent yield stress's fit ends; the nose is a few particles high)
+            x_f, h_f = x_end, r["H2_mm"] / 1e3
+            if not r["reached_end"]:
+                k = int(np.argmin(np.abs(p[:, 0] - (r["scene"]["hopper_length"] + r["front_mm"] / 1e3 - 0.05))))
+                x_f, h_f = p[k, 0], p[k, 1]
             xs = np.linspace(0.2, x_f, 50)
-            h = np.sqrt((r["H2_mm"] / 1e3) ** 2 + 2 * r["tau_y_Pa"] * (x_f - xs) / (r["rho"] * 9.81))
+            h = np.sqrt(h_f**2 + 2 * r["tau_y_Pa"] * (x_f - xs) / (r["rho"] * 9.81))
             b.plot(xs, 1e3 * h, "--", color=f"C{r['bars']}", lw=1.5,
-                   label=(f"static layer through H2 (or the front), tau_y {r['tau_y_Pa']:g} Pa"
+                   label=(f"static layer through H2 (or 50 mm before the front), tau_y {r['tau_y_Pa']:g} Pa"
                           if r["bars"] == max(q["bars"] for q in runs) else None))
     b.set_xlabel("x from the back wall [m]")
     b.set_ylabel("free surface [mm]")
