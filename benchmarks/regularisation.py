@@ -23,10 +23,12 @@ import sys
 import time
 from pathlib import Path
 
+from scc_taichi.rheology import mu0_of
+
 from ._common import ROOT, machine, table, write
 
 TEXT_MIX = ["material.plastic_viscosity=4", "material.yield_stress=200", "run.t_end=30"]
-TEXT_MIX_MU0 = 200.0**2 / (4.0 * 0.04**2) / 4.0   # eq. (5b)'s mu_0 / mu_p for the text mix: 1.5625e6
+TEXT_MIX_MU0 = mu0_of(4.0, 200.0) / 4.0   # eq. (5b)'s mu_0 / mu_p for the text mix: 1.5625e6
 # (label, config, overrides, mu_0 / mu_p values, realisations)
 CASES = [("plane, Table 1, 4 mm", "slump.json", ["numerics.dx=0.004"], [1e3, 1e4, 1e5], 1),
          ("plane, text mix, 4 mm", "slump.json", ["numerics.dx=0.004", *TEXT_MIX], [1e3, 1e4, 1e5], 3),
@@ -54,22 +56,21 @@ def pile_shape(run_dir: Path) -> dict:
     from scc_taichi.metrics import column_top
 
     cfg = json.loads((run_dir / "config.json").read_text())
+    analytic = json.loads((run_dir / "summary.json").read_text())["analytic_spread_2d_m"]  # eq. (45), 2 R
     x = np.load(run_dir / "checkpoint.npz")["x"]
     dx, tau_y, rho = cfg["numerics"]["dx"], cfg["material"]["yield_stress"], cfg["material"]["density"]
-    g = 9.81
+    g = abs(cfg["gravity"][1])
     edges = np.arange(x[:, 0].min(), x[:, 0].max() + 2 * dx, 2 * dx)
     xc = 0.5 * (edges[:-1] + edges[1:])
     h = np.array([column_top(x, a, b, dx) for a, b in zip(edges[:-1], edges[1:])])
     on = h > 0
     centre = 0.5 * (xc[on].min() + xc[on].max())
-    area = float(np.sum(h) * 2 * dx)
-    r_static = (9.0 * rho * g * area**2 / (32.0 * tau_y)) ** (1.0 / 3.0)
     taus = []
     for side in (xc < centre, xc > centre):
         sel = side & (np.abs(xc - centre) > 0.05) & (h > 3 * dx)
         if sel.sum() >= 5:
             taus.append(-np.polyfit(np.abs(xc[sel] - centre), h[sel] ** 2, 1)[0] * rho * g / 2.0)
-    return {"peak_m": float(h.max()), "peak_static_m": float(np.sqrt(2.0 * tau_y * r_static / (rho * g))),
+    return {"peak_m": float(h.max()), "peak_static_m": float(np.sqrt(tau_y * analytic / (rho * g))),
             "flank_tau_y_Pa": float(np.mean(taus)) if taus else None}
 
 
