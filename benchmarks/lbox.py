@@ -1,4 +1,5 @@
-"""L-box: PL, H1, H2, T200, T400, the apparent yield stress and the wall corrections for 0, 2 and 3
+"""L-box: PL, H1, H2, T200, T400, the apparent yield stress (with the floor stress of the resting
+layer's budget, method.md eq. (46b)) and the wall corrections for 0, 2 and 3
 bars, each run in several rounding-level realisations, and the resting profiles against the static
 yield-stress layer.
 
@@ -55,13 +56,16 @@ def runs_of(folder: Path) -> list[dict]:
         run_dir = Path(row["run_dir"]) if row.get("run_dir") else None
         s = json.loads((run_dir / "summary.json").read_text()) if run_dir and (run_dir / "summary.json").exists() else {}
         cfg = json.loads((run_dir / "config.json").read_text()) if run_dir else {}
+        layer = s.get("resting_layer") or {}  # method.md eq. (46b)
         out.append({"bars": int(row["scene.bars"]), "realisation": int(row.get("run.realisation") or 0),
                     "status": row["status"], "t_s": s.get("time_s"), "steps": s.get("steps"),
                     "wall_s": s.get("wall_time_s"), "particles": s.get("particles"),
                     "dx_mm": 1e3 * cfg.get("numerics", {}).get("dx", float("nan")),
                     "H1_mm": 1e3 * s["H1_m"] if "H1_m" in s else None, "H2_mm": 1e3 * s["H2_m"] if "H2_m" in s else None,
                     "PL": s.get("passing_ratio_PL"), "T200_s": s.get("T200_s"), "T400_s": s.get("T400_s"),
-                    "apparent_tau_y_Pa": s.get("apparent_yield_stress_Pa"), "front_mm": 1e3 * s.get("front_final_m", np.nan),
+                    "apparent_tau_y_Pa": s.get("apparent_yield_stress_Pa"),
+                    "floor_tau_Pa": layer.get("floor_Pa"), "floor_row_tau_Pa": layer.get("floor_row_Pa"),
+                    "front_mm": 1e3 * s.get("front_final_m", np.nan),
                     "reached_end": s.get("reached_end"),
                     "tau_y_Pa": cfg.get("material", {}).get("yield_stress"),
                     "rho": cfg.get("material", {}).get("density"), "scene": cfg.get("scene"),
@@ -116,8 +120,8 @@ def cases(runs: list[dict]) -> list[dict]:
             continue
         c = {"bars": b, "runs": len(rs), "at_rest": sum(r["status"] == "rest" for r in rs),
              "static": static_levels(rs[0]["scene"], rs[0]["tau_y_Pa"], rs[0]["rho"])}
-        for k in ("t_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s", "front_mm", "apparent_tau_y_Pa", "wall_corrections",
-                  "wall_s"):
+        for k in ("t_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s", "front_mm", "apparent_tau_y_Pa", "floor_tau_Pa",
+                  "floor_row_tau_Pa", "wall_corrections", "wall_s"):
             v = np.array([r[k] for r in rs if r[k] is not None], float)
             c[k] = float(v.mean()) if len(v) else None
             c[k + "_sd"] = float(v.std(ddof=1)) if len(v) > 1 else None
@@ -205,7 +209,7 @@ def series() -> dict:
             rows.append({"bars": c["bars"], "dx_mm": dx, "runs": c["runs"], "at_rest": c["at_rest"],
                          "PL": c["PL"], "PL_sd": c["PL_sd"], "PL_static": c["static"]["PL"],
                          "T200_s": c["T200_s"], "T400_s": c["T400_s"], "T400_s_sd": c["T400_s_sd"],
-                         "apparent_tau_y_Pa": c["apparent_tau_y_Pa"],
+                         "apparent_tau_y_Pa": c["apparent_tau_y_Pa"], "floor_tau_Pa": c.get("floor_tau_Pa"),
                          "wall_corrections_max": c["wall_corrections_range"][1], "wall_s": c["wall_s"]})
     for b in BARS:
         prev = None
@@ -265,7 +269,7 @@ def main(argv=None):
     if args.series:
         out = series()
         print(table(out["rows"], ["bars", "dx_mm", "runs", "at_rest", "PL", "PL_sd", "dPL", "PL_static", "T200_s",
-                                  "T400_s", "dT400_s", "apparent_tau_y_Pa", "wall_corrections_max", "wall_s"]))
+                                  "T400_s", "dT400_s", "apparent_tau_y_Pa", "floor_tau_Pa", "wall_corrections_max", "wall_s"]))
         png = plot_series(out["rows"], RESULTS / "lbox_series.png")
         print(f"written: {write('lbox_series', out)}, {png}")
         return
@@ -274,12 +278,15 @@ def main(argv=None):
     runs = sorted((r for f in folders for r in runs_of(f)), key=lambda r: (BARS.index(r["bars"]), r["realisation"]))
     per_case = cases(runs)
     cols = ["bars", "realisation", "status", "t_s", "steps", "wall_s", "H1_mm", "H2_mm", "PL", "T200_s", "T400_s",
-            "front_mm", "apparent_tau_y_Pa", "wall_corrections"]
+            "front_mm", "apparent_tau_y_Pa", "floor_tau_Pa", "floor_row_tau_Pa", "wall_corrections"]
     print(table(runs, cols))
     for c in per_case:
+        fl = c["floor_tau_Pa_range"]  # None from the summaries of builds without the stress budget
         print(f"{c['bars']} bars ({c['runs']} runs, {c['at_rest']} at rest): PL {c['PL']:.3f} +- {c['PL_sd'] or 0:.3f} "
               f"({c['PL_range'][0]:.3f}-{c['PL_range'][1]:.3f}), apparent tau_y {c['apparent_tau_y_Pa_range'][0]:.1f}-"
-              f"{c['apparent_tau_y_Pa_range'][1]:.1f} Pa, corrections {c['wall_corrections_range'][0]:.0f}-"
+              f"{c['apparent_tau_y_Pa_range'][1]:.1f} Pa"
+              + (f" (the floor's {fl[0]:.1f}-{fl[1]:.1f} Pa)" if fl else "") +
+              f", corrections {c['wall_corrections_range'][0]:.0f}-"
               f"{c['wall_corrections_range'][1]:.0f}, at rest at {c['t_s_range'][0]:.1f}-{c['t_s_range'][1]:.1f} s; "
               f"static layer: H1 {c['static']['H1_mm']:.1f} mm, H2 {c['static']['H2_mm']:.1f} mm, PL {c['static']['PL']:.3f} "
               f"(bar step {c['static']['bar_step_mm']:.2f} mm), front {c['front_mm']:.0f} mm (static {c['static']['front_mm']:.0f} mm)")

@@ -36,7 +36,7 @@ class ParticleState:
         self.u = ti.Vector.field(2, float, shape=n)          # velocity [m/s] (current stage)
         self.p = ti.field(float, shape=n)                    # pressure [Pa]
         self.mu = ti.field(float, shape=n)                   # effective viscosity [Pa s]
-        self.tau = ti.Matrix.field(2, 2, float, shape=n)     # viscous stress [Pa] (explicit step)
+        self.tau = ti.Matrix.field(2, 2, float, shape=n)     # viscous stress [Pa] (the explicit step; output)
         self.lev = ti.field(ti.i32, shape=n)                 # smoothing-length level 0..100
         self.src = ti.field(ti.i32, shape=n)                 # imaged fluid particle
         self.A = ti.Matrix.field(2, 2, float, shape=n)       # velocity rule matrix
@@ -104,24 +104,28 @@ class ParticleState:
 
     def export(self) -> dict:
         """The fluid particles' state as NumPy arrays (one kernel, not a to_numpy per field):
-        x, u, p, pid, a_last, fs (what a checkpoint keeps) and gammadot, mu, lev."""
+        x, u, p, pid, a_last, fs (what a checkpoint keeps) and gammadot, mu, tau (the deviatoric
+        stress mu_eff (L + L^T) of the last viscosity update, eq. (5)), lev."""
         nf = self.n_fluid
         r = np_real()
         out = {"x": np.empty((nf, 2), r), "u": np.empty((nf, 2), r), "p": np.empty(nf, r),
                "pid": np.empty(nf, np.int32), "a_last": np.empty((nf, 2), r), "fs": np.empty(nf, np.int32),
-               "gammadot": np.empty(nf, r), "mu": np.empty(nf, r), "lev": np.empty(nf, np.int32)}
+               "gammadot": np.empty(nf, r), "mu": np.empty(nf, r), "tau": np.empty((nf, 2, 2), r),
+               "lev": np.empty(nf, np.int32)}
         self._export(*out.values())
         return out
 
     @ti.kernel
     def _export(self, x: ti.types.ndarray(), u: ti.types.ndarray(), p: ti.types.ndarray(),
                 pid: ti.types.ndarray(), a_last: ti.types.ndarray(), fs: ti.types.ndarray(),
-                gd: ti.types.ndarray(), mu: ti.types.ndarray(), lev: ti.types.ndarray()):
+                gd: ti.types.ndarray(), mu: ti.types.ndarray(), tau: ti.types.ndarray(), lev: ti.types.ndarray()):
         for i in range(self.n_fluid):
             for c in ti.static(range(2)):
                 x[i, c] = self.x[i][c]
                 u[i, c] = self.u[i][c]
                 a_last[i, c] = self.a_last[i][c]
+                for e in ti.static(range(2)):
+                    tau[i, c, e] = self.tau[i][c, e]
             p[i] = self.p[i]
             pid[i] = self.pid[i]
             fs[i] = self.fs[i]

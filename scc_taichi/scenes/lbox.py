@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..boundary import Circle, Wall
-from ..metrics import Metrics, column_top, contiguous_extent, figure, line_plot, save_figure
+from ..metrics import (Metrics, column_top, contiguous_extent, figure, layer_budget, layer_columns, line_plot,
+                       save_figure)
 from ..params import ConfigError, P
 from .base import Scene, SceneType, check_resolution, hydrostatic, lattice_in
 
@@ -120,7 +121,7 @@ class LBoxMetrics(Metrics):
     vertical section (the mean of the column heights across it); H2, the depth at the end wall
     (over the last ``3 dx`` of the trough); the passing ratio PL = H2/H1; the front, the distance
     from the gate to the leading edge of the concrete body on the floor; T200 and T400, when the
-    front reaches 200 and 400 mm; and the apparent yield stress of the resting layer."""
+    front reaches 200 and 400 mm; and the resting layer's apparent yield stress and stress budget."""
 
     columns = Metrics.columns[:2] + ["front", "H1", "H2", "PL"] + Metrics.columns[2:]
 
@@ -154,10 +155,12 @@ class LBoxMetrics(Metrics):
     def ready_for_rest(self, t, snap):
         return t >= self.scene.info["gate_open_time"]
 
+    def _profile_edges(self):
+        return np.arange(0.0, self.x_end + 1e-9, 2 * self.dx)
+
     def profile(self, x):
         """The free surface along the whole box: (station x, column height) every 2 dx."""
-        d = 2 * self.dx
-        edges = np.arange(0.0, self.x_end + 1e-9, d)
+        edges = self._profile_edges()
         return [[round(float(0.5 * (a + b)), 6), round(column_top(x, a, b, self.dx), 6)]
                 for a, b in zip(edges[:-1], edges[1:])]
 
@@ -167,31 +170,34 @@ class LBoxMetrics(Metrics):
         trough_length = self.x_end - self.gate_x
         reach = lambda dist: next((r["time"] for r in rows if r["front"] >= dist), None)  # noqa: E731
         end_t = reach(trough_length - self.dx)
+        layer = self.resting_layer(snap)
         return {"H1_m": h1, "H2_m": h2, "passing_ratio_PL": h2 / h1 if h1 > 0 else 0.0,
-                "apparent_yield_stress_Pa": self.apparent_yield_stress(x),
+                "apparent_yield_stress_Pa": max(0.0, layer["thin_layer_Pa"]) if layer else None,
+                "resting_layer": layer,
                 "T200_s": reach(0.2), "T400_s": reach(0.4), "front_final_m": self.front(x),
                 "reached_end": end_t is not None, "reached_end_s": end_t,
                 "bars": self.cfg.scene.bars, "bar_clear_gap_m": self.scene.info["bar_clear_gap"],
                 "fraction_past_gate": float(np.mean(x[:, 0] > self.gate_x)),
                 "final_profile": self.profile(x)}
 
-    def apparent_yield_stress(self, x):
-        """The yield stress that the resting surface in the trough implies: a thin layer of a
-        yield-stress fluid at rest has d(h^2)/dx = -2 tau_y / (rho g), so a straight-line fit of
-        h^2 over the trough gives tau_y, from 100 mm past the gate to 50 mm before the end wall or,
+    def resting_layer(self, snap) -> dict | None:
+        """The resting layer in the trough, from 100 mm past the gate to 50 mm before the end wall or,
         where the concrete stopped short of it, before the front (the nose, where the thin-layer
         solution's slope is unbounded, is a few particles high), where the layer is thicker than
-        2 dx. None if the concrete did not cover that stretch. Compare with
-        material.yield_stress: the ratio says how stiff the discrete mix behaves."""
-        prof = np.array(self.profile(x))
+        2 dx, in the profile's columns: its stress budget (:func:`~scc_taichi.metrics.layer_budget`,
+        method.md eq. (46b)). ``thin_layer_Pa`` is the apparent yield stress (46): a thin layer of a
+        yield-stress fluid at rest has d(h^2)/dx = -2 tau_y / (rho g). ``floor_Pa`` is the shear stress
+        the layer rests on, from its own pressure and stress: at rest on the yield shape it is tau_y;
+        the surface reads steeper than the floor holds where the pressure's zero lies below the
+        particles' top (eq. (14)) and where the plug carries longitudinal stress. None if the concrete
+        did not cover that stretch."""
+        x = snap["x"]
         front = self.gate_x + self.front(x)
         end = self.x_end if front >= self.x_end - self.dx else front  # reached the end wall as in summary()
-        sel = (prof[:, 0] > self.gate_x + 0.1) & (prof[:, 0] < end - 0.05) & (prof[:, 1] > 2 * self.dx)
-        if sel.sum() < 5:
-            return None
-        slope = np.polyfit(prof[sel, 0], prof[sel, 1] ** 2, 1)[0]
+        cols = layer_columns(x, snap["p"], snap["tau"], self._profile_edges(), self.dx)
+        sel = (cols["x"] > self.gate_x + 0.1) & (cols["x"] < end - 0.05) & (cols["h"] > 2 * self.dx)
         rho_g = self.cfg.material.density * abs(self.cfg.gravity[1])
-        return float(max(0.0, -slope) * rho_g / 2.0)
+        return layer_budget(cols, sel, rho_g)
 
     def plots(self, rows, run_dir):
         return [line_plot(run_dir / "front_vs_time.png", rows, "front", "front from the gate [m]",

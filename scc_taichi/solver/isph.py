@@ -860,7 +860,7 @@ class ISPH:
 
     def snapshot(self) -> dict:
         s = self.state.export()
-        return {k: s[k] for k in ("x", "u", "p", "gammadot", "mu", "fs", "lev", "pid")}
+        return {k: s[k] for k in ("x", "u", "p", "gammadot", "mu", "tau", "fs", "lev", "pid")}
 
     def stats(self) -> dict:
         """The run's solver counters, for the summary."""
