@@ -46,32 +46,33 @@ RATE_WINDOW = 5.0   # s
 
 def pile_shape(run_dir: Path) -> dict:
     """The resting plane pile against the yield shape (method.md eq. (45)'s h^2 = 2 tau_y (R - |x|) /
-    (rho g)): its peak height beside the yield shape's, and the yield stress its flanks imply (a
-    straight-line fit of h^2 against |x - centre| over each flank, from 50 mm off the centre to
-    where the pile is 3 dx high; the mean of both): a pile resting on the yield shape gives ~tau_y,
-    one carried past it by inertia rests below yield and gives less. Columns every 2 dx, from the
-    final checkpoint."""
+    (rho g)): its peak height beside the yield shape's (columns every 2 dx, from the final
+    checkpoint), and, the mean of both flanks of the summary's ``resting_pile`` (method.md eq. (46b)),
+    the yield stress its flanks' surface implies (``flank_tau_y_Pa``, the thin-layer reading) and
+    the floor stress it rests on (``flank_floor_Pa``, from the pile's pressure and longitudinal
+    stress; ``flank_floor_row_Pa``, the floor row's Cross stress): a pile resting on the yield shape
+    rests on ~tau_y, one carried past it by inertia rests below yield."""
     import numpy as np
 
     from scc_taichi.metrics import column_top
 
     cfg = json.loads((run_dir / "config.json").read_text())
-    analytic = json.loads((run_dir / "summary.json").read_text())["analytic_spread_2d_m"]  # eq. (45), 2 R
+    summary = json.loads((run_dir / "summary.json").read_text())
+    analytic = summary["analytic_spread_2d_m"]  # eq. (45), 2 R
     x = np.load(run_dir / "checkpoint.npz")["x"]
     dx, tau_y, rho = cfg["numerics"]["dx"], cfg["material"]["yield_stress"], cfg["material"]["density"]
     g = abs(cfg["gravity"][1])
     edges = np.arange(x[:, 0].min(), x[:, 0].max() + 2 * dx, 2 * dx)
-    xc = 0.5 * (edges[:-1] + edges[1:])
     h = np.array([column_top(x, a, b, dx) for a, b in zip(edges[:-1], edges[1:])])
-    on = h > 0
-    centre = 0.5 * (xc[on].min() + xc[on].max())
-    taus = []
-    for side in (xc < centre, xc > centre):
-        sel = side & (np.abs(xc - centre) > 0.05) & (h > 3 * dx)
-        if sel.sum() >= 5:
-            taus.append(-np.polyfit(np.abs(xc[sel] - centre), h[sel] ** 2, 1)[0] * rho * g / 2.0)
+    flanks = [f for f in (summary.get("resting_pile") or {}).values() if f]
+
+    def mean(key):
+        v = [f[key] for f in flanks if f[key] is not None]
+        return float(np.mean(v)) if v else None
+
     return {"peak_m": float(h.max()), "peak_static_m": float(np.sqrt(tau_y * analytic / (rho * g))),
-            "flank_tau_y_Pa": float(np.mean(taus)) if taus else None}
+            "flank_tau_y_Pa": mean("thin_layer_Pa"), "flank_floor_Pa": mean("floor_Pa"),
+            "flank_floor_row_Pa": mean("floor_row_Pa")}
 
 
 def one(label, config, sets, ratio, realisation=0):
@@ -131,7 +132,8 @@ def main(argv=None):
             rows += runs
     print(table(rows, ["case", "mu0_ratio", "realisation", "status", "t_s", "steps", "spread_m", "difference",
                        "spread_mean_m", "spread_sd_m", "change_from_previous", "rate_mm_per_s", "T500_s",
-                       "peak_m", "peak_static_m", "flank_tau_y_Pa", "wall_corrections", "wall_s"]))
+                       "peak_m", "peak_static_m", "flank_tau_y_Pa", "flank_floor_Pa", "flank_floor_row_Pa", "wall_corrections",
+                       "wall_s"]))
     path = RESULTS / "regularisation.json"
     if words and path.exists():  # keep the other cases' rows
         old = json.loads(path.read_text())

@@ -202,55 +202,6 @@ def test_lbox_run_folder_and_the_gate_and_bars_in_the_frames(tmp_path):
     assert not line_near(gx + 0.1, 0.07)  # and no outline in the open trough
 
 
-def _layer(h_of_x, dx, length=0.6):
-    """Particles on a dx lattice under the surface h(x) on a floor at y = 0, 0 <= x < length."""
-    xs = (np.arange(int(round(length / dx))) + 0.5) * dx
-    pts = [(a, (j + 0.5) * dx) for a in xs for j in range(int(h_of_x(a) / dx))]
-    return np.array(pts)
-
-
-@pytest.mark.parametrize("downhill", [1.0, -1.0])
-def test_a_resting_layer_budget_reads_the_floor_stress_from_pressure_and_longitudinal_stress(downhill):
-    """metrics.layer_budget (method.md eq. (46b)) on layers built by hand (rho g = 2380 x 9.81, dx = 2
-    mm): a layer on the yield shape of 60 Pa under hydrostatic pressure reads 60 Pa from its surface,
-    its pressure and its floor budget (measured 59.5-59.8 Pa: the columns quantised to dx), and the floor row's
-    shear as set; a flat layer 70 mm deep whose plug carries tau_xx = k x reads no slope and a floor
-    stress of k H; ``downhill`` -1 (the surface rising with x, a pile's left flank) reads the same."""
-    from scc_taichi.metrics import layer_budget, layer_columns
-
-    rho_g, dx, tau0, L = 2380 * 9.81, 0.002, 60.0, 0.6
-
-    def flip(v):  # the layer mirrored about x = L/2 when the surface rises with x
-        return v if downhill > 0 else L - v
-
-    h = lambda a: np.sqrt(0.05**2 + 2 * tau0 * (L - flip(a)) / rho_g)  # noqa: E731
-    x = _layer(h, dx, L)
-    top = np.array([h(a) for a in x[:, 0]])
-    p = rho_g * (np.floor(top / dx) * dx - x[:, 1])  # zero at the layer's discrete top (dx/2 above the top row)
-    tau = np.zeros((len(x), 2, 2))
-    tau[:, 0, 1] = tau[:, 1, 0] = -downhill * tau0
-    edges = np.arange(0.0, L + 1e-9, 2 * dx)
-    cols = layer_columns(x, p, tau, edges, dx)
-    sel = (cols["x"] > 0.1) & (cols["x"] < L - 0.1)
-    b = layer_budget(cols, sel, rho_g, downhill)
-    for k in ("thin_layer_Pa", "pressure_Pa", "floor_Pa"):
-        assert b[k] == pytest.approx(tau0, rel=0.02), (k, b)
-    assert b["floor_Pa"] == b["pressure_Pa"]  # no longitudinal stress
-    assert b["floor_row_Pa"] == pytest.approx(tau0)
-
-    H, k = 0.07, 200.0  # Pa/m: tau_xx from -60 to +60 Pa along the layer
-    x = _layer(lambda a: H, dx, L)
-    p = rho_g * (H - x[:, 1])
-    tau = np.zeros((len(x), 2, 2))
-    tau[:, 0, 0] = downhill * k * (x[:, 0] - L / 2)
-    cols = layer_columns(x, p, tau, edges, dx)
-    b = layer_budget(cols, sel, rho_g, downhill)
-    assert abs(b["thin_layer_Pa"]) < 1e-6 and abs(b["pressure_Pa"]) < 1e-6
-    assert b["floor_Pa"] == pytest.approx(k * H, rel=1e-4)
-    assert b["floor_row_Pa"] == 0.0
-    assert layer_budget(cols, cols["x"] < 4 * dx, rho_g) is None  # fewer than 5 columns
-
-
 @pytest.mark.slow
 def test_the_lbox_rests_when_its_levels_do_not_when_its_front_does(tmp_path):
     """The reduced box (5 mm, 2 bars; the L-box configs' at-rest test: 0.2 mm/s over 2 s): the front

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from ..boundary import Wall
-from ..metrics import Metrics, contiguous_extent, line_plot, slump_analytic_spread
+from ..metrics import Metrics, contiguous_extent, layer_budget, layer_columns, line_plot, slump_analytic_spread
 from ..params import ConfigError, P
 from .base import Scene, SceneType, check_resolution, hydrostatic, lattice_in
 
@@ -112,7 +112,25 @@ class SlumpMetrics(Metrics):
         t500 = next((r["time"] for r in rows if r["spread"] >= 0.5), None)
         return {"final_spread_m": final, "T500_s": t500, "analytic_spread_2d_m": analytic,
                 "spread_relative_difference": (final - analytic) / analytic if math.isfinite(analytic) else None,
-                "section_area_m2": area, "max_height_m": float(snap["x"][:, 1].max() + 0.5 * self.dx)}
+                "section_area_m2": area, "max_height_m": float(snap["x"][:, 1].max() + 0.5 * self.dx),
+                "resting_pile": self.resting_pile(snap)}
+
+    def resting_pile(self, snap) -> dict:
+        """Each flank's stress budget (method.md eq. (46b), :func:`~scc_taichi.metrics.layer_budget`), from
+        50 mm off the pile's centre to where it is 3 dx high, in columns of 2 dx: a pile resting on the
+        yield shape (45) rests on a floor stress of tau_y; one carried past it by the collapse rests
+        below yield."""
+        x = snap["x"]
+        edges = np.arange(x[:, 0].min(), x[:, 0].max() + 2 * self.dx, 2 * self.dx)
+        cols = layer_columns(x, snap["p"], snap["tau"], edges, self.dx)
+        on = cols["h"] > 0
+        if not on.any():
+            return {"left": None, "right": None}
+        centre = 0.5 * (cols["x"][on].min() + cols["x"][on].max())
+        rho_g = self.cfg.material.density * abs(self.cfg.gravity[1])
+        away = (np.abs(cols["x"] - centre) > 0.05) & (cols["h"] > 3 * self.dx)
+        return {"left": layer_budget(cols, away & (cols["x"] < centre), rho_g, -1.0),
+                "right": layer_budget(cols, away & (cols["x"] > centre), rho_g, 1.0)}
 
     def plots(self, rows, run_dir):
         return [line_plot(run_dir / "spread_vs_time.png", rows, "spread", "spread [m]",
