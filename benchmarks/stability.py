@@ -11,7 +11,9 @@
    (4 Pa s, 200 Pa) to ``T_END_2MM`` (the collapse, where runs blow up). A Newtonian cell (tau_y = 0)
    never comes to rest: it runs ``T_NEWTONIAN`` s on a floor of ``FLOOR_NEWTONIAN`` m a side. Each
    cell: rest / t_end / failed (the solver's message), the simulated time, the spread and, with a
-   yield stress, its difference from the plane analytic spread (method.md eq. (45)).
+   yield stress, its difference from the plane analytic spread (method.md eq. (45)) and, at rest,
+   the floor stress its flanks rest on over tau_y (eq. (46b)): ~1 on the yield shape, below 1
+   where the collapse carried the pile past it.
 2. The time-step map. Each case starts from the same state: the default slump at dx = 6 mm run
    (adaptively) to t = 0.3 s, when the concrete is slumping at ~0.5 m/s under the rising cone. It
    then takes ``STEPS`` steps at the fixed dt = m * dt_CFL, dt_CFL = C h_0 / sqrt(g H) (C = 0.2, H
@@ -165,10 +167,13 @@ def mix_cell(dx: float, mu_p: float, tau_y: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         res = app.run(cfg, tmp, log=lambda *a: None)
     s = res.summary
+    flanks = [f for f in (s.get("resting_pile") or {}).values() if f]  # method.md eq. (46b)
+    floor = (sum(f["floor_Pa"] for f in flanks) / len(flanks) / tau_y
+             if flanks and tau_y > 0 and s["status"] == "rest" else None)
     return {"dx_mm": dx * 1e3, "mu_p": mu_p, "tau_y": tau_y, "status": s["status"], "t_s": s["time_s"],
             "steps": s["steps"], "spread_m": s.get("final_spread_m"), "analytic_m": s.get("analytic_spread_2d_m"),
             "difference": s.get("spread_relative_difference") if tau_y > 0 else None,
-            "T500_s": s.get("T500_s"), "wall_corrections": s.get("wall_corrections"),
+            "floor_ratio": floor, "T500_s": s.get("T500_s"), "wall_corrections": s.get("wall_corrections"),
             "wall_s": time.perf_counter() - t0, "message": s.get("message", "")}
 
 
@@ -202,6 +207,8 @@ def plot_mix(rows, path):
             label = f"{r['t_s']:.1f} s"
             if r["difference"] is not None and r["status"] != "failed":
                 label += f"\n{100 * r['difference']:+.1f} %"
+            if r.get("floor_ratio") is not None:
+                label += f"\nfloor {r['floor_ratio']:.2f} tau_y"
             ax.annotate(label, (r["mu_p"], r["tau_y"]), textcoords="offset points", xytext=(0, 12), ha="center",
                         fontsize=7)
         ax.set_xscale("log")
@@ -210,8 +217,9 @@ def plot_mix(rows, path):
         ax.set_ylim(-30, 290)
         ax.grid(alpha=0.3, which="both")
     axes[0].set_ylabel("yield stress tau_y [Pa]")
-    fig.suptitle("slump (configs/slump.json, default numerics): green at rest, blue ran to t_end, red x blew up; "
-                 "label: simulated time, spread against the plane analytic value", fontsize=9)
+    fig.suptitle("slump (configs/slump.json, default numerics): green at rest, blue ran to t_end, red x blew up; label: "
+                 "simulated time, spread against the plane analytic value, at rest the floor stress the flanks rest on",
+                 fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -220,8 +228,8 @@ def plot_mix(rows, path):
 def main_mix():
     t0 = time.perf_counter()
     rows = mix_map()
-    cols = ["dx_mm", "mu_p", "tau_y", "status", "t_s", "steps", "spread_m", "analytic_m", "difference", "T500_s",
-            "wall_corrections", "wall_s", "message"]
+    cols = ["dx_mm", "mu_p", "tau_y", "status", "t_s", "steps", "spread_m", "analytic_m", "difference", "floor_ratio",
+            "T500_s", "wall_corrections", "wall_s", "message"]
     print(table(rows, cols))
     RESULTS.mkdir(parents=True, exist_ok=True)
     with open(RESULTS / "stability.csv", "w", newline="") as f:
