@@ -106,35 +106,36 @@ def column_top(x: np.ndarray, x0: float, x1: float, dx: float, max_gap: int = 3)
     return float(y[k <= top].max() + 0.5 * dx)
 
 
-def layer_columns(x: np.ndarray, p: np.ndarray, tau: np.ndarray, edges: np.ndarray, dx: float) -> dict:
+def layer_columns(x: np.ndarray, p: np.ndarray, tau: np.ndarray, wall: np.ndarray, edges: np.ndarray,
+                  dx: float) -> dict:
     """Per column [edges[k], edges[k+1]) of a layer on the floor (method.md eq. (46b)): its centre, its
-    height (:func:`column_top`), the pressure force P = int p dy and the longitudinal deviatoric force
-    T = int tau_xx dy [N/m] (each particle dx^2 of section, over the column's width) and the mean shear
-    stress tau_xy [Pa] of its particles within dx of the floor (NaN where none)."""
+    height (:func:`column_top`), the pressure force P = int p dy [N/m] (each particle dx^2 of
+    section, over the column's width), the walls' x-traction on it [Pa] (the particles'
+    ``wall`` forces, :meth:`~scc_taichi.solver.isph.ISPH.wall_traction`, over the column's width)
+    and the mean shear stress tau_xy [Pa] of its particles within dx of the floor (NaN where none)."""
     a, b = edges[:-1], edges[1:]
     k = np.searchsorted(edges, x[:, 0], side="right") - 1
     inside = (k >= 0) & (k < len(a))
-    k, xs, ps, txx, txy = k[inside], x[inside], p[inside], tau[inside, 0, 0], tau[inside, 0, 1]
+    k, xs = k[inside], x[inside]
     width = b - a
     n = len(a)
-    P = np.bincount(k, ps, n) * dx * dx / width
-    T = np.bincount(k, txx, n) * dx * dx / width
     low = xs[:, 1] < dx
     cnt = np.bincount(k[low], None, n)
-    floor = np.where(cnt > 0, np.bincount(k[low], txy[low], n) / np.maximum(cnt, 1), np.nan)
-    h = np.array([column_top(x, lo, hi, dx) for lo, hi in zip(a, b)])
-    return {"x": 0.5 * (a + b), "h": h, "P": P, "T": T, "floor_row": floor}
+    floor = np.where(cnt > 0, np.bincount(k[low], tau[inside, 0, 1][low], n) / np.maximum(cnt, 1), np.nan)
+    return {"x": 0.5 * (a + b), "h": np.array([column_top(x, lo, hi, dx) for lo, hi in zip(a, b)]),
+            "P": np.bincount(k, p[inside], n) * dx * dx / width, "wall": np.bincount(k, wall[inside, 0], n) / width,
+            "floor_row": floor}
 
 
 def layer_budget(cols: dict, sel: np.ndarray, rho_g: float, downhill: float = 1.0) -> dict | None:
-    """The stresses a layer at rest says it rests on, over the columns ``sel`` of :func:`layer_columns`
+    """What a layer at rest says it rests on, over the columns ``sel`` of :func:`layer_columns`
     (method.md eq. (46b)), each [Pa] and positive where the floor holds the layer back against its
     downhill direction (``downhill`` = +1 where the surface falls with x, -1 where it rises):
-    ``thin_layer_Pa``, -(rho g / 2) d(h^2)/dx, the yield stress the thin-layer solution (45) reads from
-    the surface; ``pressure_Pa``, -dP/dx, what the pressure alone pushes; ``floor_Pa``, -d(P - T)/dx,
-    the floor's shear stress by the slice's x-momentum at rest (the pressure and the longitudinal
-    stress a plug carries); ``floor_row_Pa``, the floor row's mean |tau_xy|, the same stress from the
-    viscosity law. Straight-line fits against x; None with fewer than 5 columns."""
+    ``thin_layer_Pa``, -(rho g / 2) d(h^2)/dx, the yield stress the thin-layer solution (45) reads
+    from the surface; ``pressure_Pa``, -dP/dx, what the particles' pressure pushes; ``floor_Pa``,
+    the floor's shear on the layer (the walls' traction over the columns, mean); ``floor_row_Pa``,
+    the floor row's mean |tau_xy|, the same stress by the viscosity law. Line fits against x; None
+    with fewer than 5 columns."""
     if sel.sum() < 5:
         return None
     xc = cols["x"][sel]
@@ -144,7 +145,7 @@ def layer_budget(cols: dict, sel: np.ndarray, rho_g: float, downhill: float = 1.
 
     row = cols["floor_row"][sel]
     return {"thin_layer_Pa": slope(cols["h"][sel] ** 2) * rho_g / 2.0, "pressure_Pa": slope(cols["P"][sel]),
-            "floor_Pa": slope(cols["P"][sel] - cols["T"][sel]),
+            "floor_Pa": -downhill * float(cols["wall"][sel].mean()),
             "floor_row_Pa": float(np.nanmean(np.abs(row))) if np.isfinite(row).any() else None}
 
 

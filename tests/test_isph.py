@@ -336,6 +336,13 @@ def test_bingham_plates_steady_profile():
 
     snap = _run(sim, 1.0, inside)
     assert sim.wall_corrections == 0
+    # steady: the plates' shear on the fluid (their images through the viscous operator, method.md
+    # eq. (46b)) holds the body force rho G over the gap, rho G H on each plate
+    f = sim.wall_traction()
+    lower = snap["x"][:, 1] < 0
+    for side in (lower, ~lower):
+        assert -f[side, 0].sum() / cfg.scene.length == pytest.approx(rho * G * H, rel=0.01)  # measured 1.0003
+    assert abs(f[:, 1].sum()) < 1e-3 * rho * G * H * cfg.scene.length
     y, u = snap["x"][:, 1], snap["u"][:, 0]
     # against the Cross model's own plates flow (the discretisation's error; measured L2 2.3 %, the
     # plug 3.0 % fast) and its Bingham limit (2.9 %; the regularisation's creep adds 0.8 % to the plug)

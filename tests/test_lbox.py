@@ -230,9 +230,9 @@ def test_a_stiff_mix_stops_short_of_the_end_wall_on_its_static_layer(tmp_path):
     plane yield-stress layer of the hopper's area (benchmarks.lbox.static_levels: front 580 mm past
     the gate, H1 127 mm), and its resting surface, away from the gate and the front's nose, gives
     back the yield stress set. Measured: 312 Pa, front 560 mm, H1 131 mm (at 4 mm, at rest at 58 s:
-    299 Pa, 572 mm, 128 mm). The layer's stress budget (method.md eq. (46b)) closes: the floor stress
-    its pressure and longitudinal stress imply, 263 Pa, against the floor row's Cross stress, 281 Pa,
-    both below the yield stress (the surface's 312 Pa is steeper than the floor holds)."""
+    299 Pa, 572 mm, 128 mm). The floor holds the layer at or below the yield stress (method.md eq.
+    (46b): measured 277 Pa, the floor row's Cross stress 281 Pa); the surface's 312 Pa is steeper than
+    the floor holds (method.md section 10)."""
     from benchmarks.lbox import static_levels
     from scc_taichi import app
 

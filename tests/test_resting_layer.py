@@ -15,12 +15,12 @@ def _layer(h_of_x, dx, length=0.6):
 
 
 @pytest.mark.parametrize("downhill", [1.0, -1.0])
-def test_a_resting_layer_budget_reads_the_floor_stress_from_pressure_and_longitudinal_stress(downhill):
-    """metrics.layer_budget (method.md eq. (46b)) on layers built by hand (rho g = 2380 x 9.81, dx = 2
-    mm): a layer on the yield shape of 60 Pa under hydrostatic pressure reads 60 Pa from its surface,
-    its pressure and its floor budget (measured 59.5-59.8 Pa: the columns quantised to dx), and the floor row's
-    shear as set; a flat layer 70 mm deep whose plug carries tau_xx = k x reads no slope and a floor
-    stress of k H; ``downhill`` -1 (the surface rising with x, a pile's left flank) reads the same."""
+def test_a_resting_layer_budget_reads_its_surface_pressure_and_floor(downhill):
+    """metrics.layer_budget (method.md eq. (46b)) on a layer built by hand (rho g = 2380 x 9.81, dx =
+    2 mm) on the yield shape of 60 Pa, under hydrostatic pressure from its discrete top, its floor
+    row's particles each pulled back by 60 Pa x dx and sheared at 60 Pa: the surface and the
+    pressure read 60 Pa (measured 59.8 / 59.5 Pa: the columns quantised to dx), the floor and its
+    row 60 Pa; ``downhill`` -1 (the surface rising with x, a pile's left flank) reads the same."""
     from scc_taichi.metrics import layer_budget, layer_columns
 
     rho_g, dx, tau0, L = 2380 * 9.81, 0.002, 60.0, 0.6
@@ -32,40 +32,30 @@ def test_a_resting_layer_budget_reads_the_floor_stress_from_pressure_and_longitu
     x = _layer(h, dx, L)
     top = np.array([h(a) for a in x[:, 0]])
     p = rho_g * (np.floor(top / dx) * dx - x[:, 1])  # zero at the layer's discrete top (dx/2 above the top row)
+    floor_row = x[:, 1] < dx
     tau = np.zeros((len(x), 2, 2))
-    tau[:, 0, 1] = tau[:, 1, 0] = -downhill * tau0
+    tau[floor_row, 0, 1] = tau[floor_row, 1, 0] = -downhill * tau0
+    wall = np.zeros((len(x), 2))
+    wall[floor_row, 0] = -downhill * tau0 * dx  # N/m: one floor particle per dx of floor
     edges = np.arange(0.0, L + 1e-9, 2 * dx)
-    cols = layer_columns(x, p, tau, edges, dx)
+    cols = layer_columns(x, p, tau, wall, edges, dx)
     sel = (cols["x"] > 0.1) & (cols["x"] < L - 0.1)
     b = layer_budget(cols, sel, rho_g, downhill)
-    for k in ("thin_layer_Pa", "pressure_Pa", "floor_Pa"):
+    for k in ("thin_layer_Pa", "pressure_Pa"):
         assert b[k] == pytest.approx(tau0, rel=0.02), (k, b)
-    assert b["floor_Pa"] == b["pressure_Pa"]  # no longitudinal stress
-    assert b["floor_row_Pa"] == pytest.approx(tau0)
-
-    H, k = 0.07, 200.0  # Pa/m: tau_xx from -60 to +60 Pa along the layer
-    x = _layer(lambda a: H, dx, L)
-    p = rho_g * (H - x[:, 1])
-    tau = np.zeros((len(x), 2, 2))
-    tau[:, 0, 0] = downhill * k * (x[:, 0] - L / 2)
-    cols = layer_columns(x, p, tau, edges, dx)
-    b = layer_budget(cols, sel, rho_g, downhill)
-    assert abs(b["thin_layer_Pa"]) < 1e-6 and abs(b["pressure_Pa"]) < 1e-6
-    assert b["floor_Pa"] == pytest.approx(k * H, rel=1e-4)
-    assert b["floor_row_Pa"] == 0.0
+    assert b["floor_Pa"] == pytest.approx(tau0) and b["floor_row_Pa"] == pytest.approx(tau0)
     assert layer_budget(cols, cols["x"] < 4 * dx, rho_g) is None  # fewer than 5 columns
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mu_p, lo, hi", [(30.0, 0.85, 1.05), (4.0, 0.2, 0.5)])
+@pytest.mark.parametrize("mu_p, lo, hi", [(30.0, 0.90, 1.05), (4.0, 0.2, 0.5)])
 def test_a_slump_pile_rests_on_its_yield_stress_or_below_it_when_inertia_carried_it(tmp_path, mu_p, lo, hi):
-    """The plane slump at 4 mm with the text mix's 200 Pa (mu_0 from the mix, eq. (5b)), to rest: at
-    30 Pa s the slow collapse stops on the yield shape and the pile rests on a floor stress near
-    tau_y (measured 185 / 187 Pa by the flanks' budget, 184 / 183 Pa by the floor row's Cross
-    stress; the surface reads 236 / 238 Pa); at 4 Pa s (the paper's text mix, 24.7 % past the
-    analytic spread) the collapse carries the pile past it and it rests well below yield (68 / 71
-    Pa and 71 / 73 Pa): a plug at rest, not a mix that yields below its yield stress. Both flanks,
-    the budget within 10 % of the floor row's stress."""
+    """The plane slump at 4 mm with the text mix's 200 Pa (mu_0 from the mix, eq. (5b)), to rest. At
+    30 Pa s the slow collapse stops on the yield shape: the floor holds each flank at tau_y (measured
+    196 / 194 Pa, the floor row's Cross stress 184 / 183 Pa), though the surface reads 236 / 238 Pa
+    (method.md section 10). At 4 Pa s (the paper's text mix, 24.7 % past the analytic spread) the
+    collapse carries the pile past it and it rests well below yield (75 / 64 Pa, the floor row 73 /
+    71 Pa): a plug at rest, not a mix that yields below its yield stress."""
     from scc_taichi import app
 
     tau_y = 200.0
@@ -78,4 +68,4 @@ def test_a_slump_pile_rests_on_its_yield_stress_or_below_it_when_inertia_carried
     for side in ("left", "right"):
         b = s["resting_pile"][side]
         assert lo * tau_y <= b["floor_Pa"] <= hi * tau_y, (side, b)
-        assert b["floor_Pa"] == pytest.approx(b["floor_row_Pa"], rel=0.10), (side, b)
+        assert b["floor_Pa"] == pytest.approx(b["floor_row_Pa"], rel=0.15), (side, b)

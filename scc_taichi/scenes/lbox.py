@@ -186,15 +186,16 @@ class LBoxMetrics(Metrics):
         solution's slope is unbounded, is a few particles high), where the layer is thicker than
         2 dx, in the profile's columns: its stress budget (:func:`~scc_taichi.metrics.layer_budget`,
         method.md eq. (46b)). ``thin_layer_Pa`` is the apparent yield stress (46): a thin layer of a
-        yield-stress fluid at rest has d(h^2)/dx = -2 tau_y / (rho g). ``floor_Pa`` is the shear stress
-        the layer rests on, from its own pressure and stress: at rest on the yield shape it is tau_y;
-        the surface reads steeper than the floor holds where the pressure's zero lies below the
-        particles' top (eq. (14)) and where the plug carries longitudinal stress. None if the concrete
+        yield-stress fluid at rest has d(h^2)/dx = -2 tau_y / (rho g). ``floor_Pa`` is the shear the
+        floor exerts on the layer: at rest on the yield shape it is tau_y; the surface reads steeper
+        than the floor holds where the pressure is not hydrostatic from the particles' top, where the
+        plug carries longitudinal stress and where the pressure gradient (22b) pushes less than the
+        pressure does (method.md section 10). None if the concrete
         did not cover that stretch."""
         x = snap["x"]
         front = self.gate_x + self.front(x)
         end = self.x_end if front >= self.x_end - self.dx else front  # reached the end wall as in summary()
-        cols = layer_columns(x, snap["p"], snap["tau"], self._profile_edges(), self.dx)
+        cols = layer_columns(x, snap["p"], snap["tau"], self.sim.wall_traction(), self._profile_edges(), self.dx)
         sel = (cols["x"] > self.gate_x + 0.1) & (cols["x"] < end - 0.05) & (cols["h"] > 2 * self.dx)
         rho_g = self.cfg.material.density * abs(self.cfg.gravity[1])
         return layer_budget(cols, sel, rho_g)

@@ -122,7 +122,7 @@ class SlumpMetrics(Metrics):
         below yield."""
         x = snap["x"]
         edges = np.arange(x[:, 0].min(), x[:, 0].max() + 2 * self.dx, 2 * self.dx)
-        cols = layer_columns(x, snap["p"], snap["tau"], edges, self.dx)
+        cols = layer_columns(x, snap["p"], snap["tau"], self.sim.wall_traction(), edges, self.dx)
         on = cols["h"] > 0
         if not on.any():
             return {"left": None, "right": None}

@@ -673,6 +673,32 @@ class ISPH:
             self.state.u[i] -= dt * self.acc[i]
         self._move_f(dt)
 
+    def wall_traction(self) -> np.ndarray:
+        """The force [N per m of depth] the walls' images exert on each fluid particle through the
+        viscous operator (eq. (27)), m sum_{k image} 2 m mu_ik F_ik (u_i - u_k) / rho^2, with the
+        images' velocity from the current u (method.md eq. (46b)): a no-slip floor's shear on the
+        layer above it. Plane sections (the axisymmetric rows are weighted by eq. (53))."""
+        if self.axi:
+            raise NotImplementedError("wall_traction: plane sections only")
+        out = np.zeros((self.state.n_fluid, 2), dtype=np_real())
+        self._wall_traction(out)
+        return out
+
+    @ti.kernel
+    def _wall_traction(self, out: ti.types.ndarray()):
+        self.bnd.images_velocity_f(0.0)
+        c = 2.0 * self.mass * self.mass / (self.rho * self.rho)
+        nf = self.state.n_fluid
+        for i in range(nf):
+            f = ti.Vector([0.0, 0.0])
+            for k in range(self.nbrs.nn[i]):
+                j = self.nbrs.nbr[i, k]
+                if j >= nf:
+                    mu_ij = pair_viscosity(self.state.mu[i], self.state.mu[j])
+                    f += c * mu_ij * self.nbrs.F[i, k] * (self.state.u[i] - self.state.u[j])
+            out[i, 0] = f[0]
+            out[i, 1] = f[1]
+
     @ti.kernel
     def pressure_acceleration(self):
         """acc = grad p / rho of the current pressure, eq. (22) or (22b) (for tests and diagnostics)."""
