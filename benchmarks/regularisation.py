@@ -49,9 +49,9 @@ def pile_shape(run_dir: Path) -> dict:
     (rho g)): its peak height beside the yield shape's (columns every 2 dx, from the final
     checkpoint), and, the mean of both flanks of the summary's ``resting_pile`` (method.md eq. (46b)),
     the yield stress its flanks' surface implies (``flank_tau_y_Pa``, the thin-layer reading) and
-    the floor stress it rests on (``flank_floor_Pa``, from the pile's pressure and longitudinal
-    stress; ``flank_floor_row_Pa``, the floor row's Cross stress): a pile resting on the yield shape
-    rests on ~tau_y, one carried past it by inertia rests below yield."""
+    the floor stress it rests on (``flank_floor_Pa``, the floor's shear on it; ``flank_floor_row_Pa``,
+    the floor row's Cross stress): a pile resting on the yield shape rests on ~tau_y, one carried
+    past it by inertia rests below yield."""
     import numpy as np
 
     from scc_taichi.metrics import column_top
