@@ -69,3 +69,4 @@ def test_a_slump_pile_rests_on_its_yield_stress_or_below_it_when_inertia_carried
         b = s["resting_pile"][side]
         assert lo * tau_y <= b["floor_Pa"] <= hi * tau_y, (side, b)
         assert b["floor_Pa"] == pytest.approx(b["floor_row_Pa"], rel=0.15), (side, b)
+    assert s["floor_stress_Pa"] == pytest.approx(np.mean([s["resting_pile"][k]["floor_Pa"] for k in ("left", "right")]))

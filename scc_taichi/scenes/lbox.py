@@ -173,7 +173,7 @@ class LBoxMetrics(Metrics):
         layer = self.resting_layer(snap)
         return {"H1_m": h1, "H2_m": h2, "passing_ratio_PL": h2 / h1 if h1 > 0 else 0.0,
                 "apparent_yield_stress_Pa": max(0.0, layer["thin_layer_Pa"]) if layer else None,
-                "resting_layer": layer,
+                "floor_stress_Pa": layer["floor_Pa"] if layer else None, "resting_layer": layer,
                 "T200_s": reach(0.2), "T400_s": reach(0.4), "front_final_m": self.front(x),
                 "reached_end": end_t is not None, "reached_end_s": end_t,
                 "bars": self.cfg.scene.bars, "bar_clear_gap_m": self.scene.info["bar_clear_gap"],

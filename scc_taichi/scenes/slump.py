@@ -113,7 +113,12 @@ class SlumpMetrics(Metrics):
         return {"final_spread_m": final, "T500_s": t500, "analytic_spread_2d_m": analytic,
                 "spread_relative_difference": (final - analytic) / analytic if math.isfinite(analytic) else None,
                 "section_area_m2": area, "max_height_m": float(snap["x"][:, 1].max() + 0.5 * self.dx),
-                "resting_pile": self.resting_pile(snap)}
+                **self._pile(snap)}
+
+    def _pile(self, snap) -> dict:
+        pile = self.resting_pile(snap)
+        floors = [f["floor_Pa"] for f in pile.values() if f]
+        return {"floor_stress_Pa": float(np.mean(floors)) if floors else None, "resting_pile": pile}
 
     def resting_pile(self, snap) -> dict:
         """Each flank's stress budget (method.md eq. (46b), :func:`~scc_taichi.metrics.layer_budget`), from
