@@ -167,9 +167,8 @@ def mix_cell(dx: float, mu_p: float, tau_y: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         res = app.run(cfg, tmp, log=lambda *a: None)
     s = res.summary
-    flanks = [f for f in (s.get("resting_pile") or {}).values() if f]  # method.md eq. (46b)
-    floor = (sum(f["floor_Pa"] for f in flanks) / len(flanks) / tau_y
-             if flanks and tau_y > 0 and s["status"] == "rest" else None)
+    floor = s.get("floor_stress_Pa")  # the flanks' mean, method.md eq. (46b)
+    floor = floor / tau_y if floor is not None and tau_y > 0 and s["status"] == "rest" else None
     return {"dx_mm": dx * 1e3, "mu_p": mu_p, "tau_y": tau_y, "status": s["status"], "t_s": s["time_s"],
             "steps": s["steps"], "spread_m": s.get("final_spread_m"), "analytic_m": s.get("analytic_spread_2d_m"),
             "difference": s.get("spread_relative_difference") if tau_y > 0 else None,

@@ -190,8 +190,7 @@ class LBoxMetrics(Metrics):
         floor exerts on the layer: at rest on the yield shape it is tau_y; the surface reads steeper
         than the floor holds where the pressure is not hydrostatic from the particles' top, where the
         plug carries longitudinal stress and where the pressure gradient (22b) pushes less than the
-        pressure does (method.md section 10). None if the concrete
-        did not cover that stretch."""
+        pressure does (method.md section 10). None if the concrete did not cover that stretch."""
         x = snap["x"]
         front = self.gate_x + self.front(x)
         end = self.x_end if front >= self.x_end - self.dx else front  # reached the end wall as in summary()
